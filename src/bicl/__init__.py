@@ -1,0 +1,26 @@
+"""bicl: Bi-level Coordination Learning for multi-robot teams, in pure JAX."""
+
+from bicl.alignment import alignment_penalty, penalty_schedule
+from bicl.envs.protocol import ContinuousMoves, DiscreteMoves, Environment, Step, step
+from bicl.envs.registry import list_envs, make
+from bicl.errors import BiclError, InvalidParamError, TooLargeError, UnknownEnvError
+from bicl.solvers.lower_level import solve_guards
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "BiclError",
+    "ContinuousMoves",
+    "DiscreteMoves",
+    "Environment",
+    "InvalidParamError",
+    "Step",
+    "TooLargeError",
+    "UnknownEnvError",
+    "alignment_penalty",
+    "list_envs",
+    "make",
+    "penalty_schedule",
+    "solve_guards",
+    "step",
+]

@@ -1,0 +1,184 @@
+"""The one environment protocol of bicl.
+
+An environment is an immutable pytree (``flax.struct.PyTreeNode``) holding its ``params``; all of
+its methods are pure functions of a pytree ``state`` and can be jitted and vmapped. Bi-CL, every
+baseline, the exact solvers, the evaluator and the adapters speak only to this interface, so a new
+task is one file that subclasses :class:`Environment` and implements the abstract methods.
+
+Conventions (``n`` robots, ``Y`` guard options, ``X`` discrete moves):
+
+* a robot's action is ``(move x^i, guard y^i)``; the move drives ``transition``, the guard only
+  changes ``utility``;
+* guard index ``0`` is "no guard" and is always feasible; indices ``1..Y-1`` are task-defined;
+* arrays are shaped ``[n, ...]``; the team reward ``utility`` excludes the one-time goal bonus,
+  which ``goal_bonus(state, next_state)`` pays on the step where the whole team arrives;
+* episodes end when ``done`` (all arrived) or ``truncated`` (``t >= max_steps``); after that, the
+  rollout helpers add nothing (no auto-reset inside an episode, no lost terminal observation).
+"""
+
+from __future__ import annotations
+
+import abc
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+
+@struct.dataclass
+class ContinuousMoves:
+    """Move ``x^i`` is a real number in ``[low, high]`` (one per robot)."""
+
+    low: float
+    high: float
+
+
+@struct.dataclass
+class DiscreteMoves:
+    """Move ``x^i`` is an index in ``[0, n)``, restricted by ``Environment.move_mask``."""
+
+    n: int = struct.field(pytree_node=False)
+
+
+class Environment(struct.PyTreeNode, abc.ABC):
+    """Abstract base class of every bicl task. Subclasses add a ``params`` field."""
+
+    # ---- static description ----------
+    @property
+    @abc.abstractmethod
+    def n_robots(self) -> int:
+        """Team size ``n``."""
+
+    @property
+    @abc.abstractmethod
+    def n_guards(self) -> int:
+        """Number of guard options ``Y`` including 0 = none."""
+
+    @property
+    def guard_options_bound(self) -> int:
+        """Upper bound on feasible guard options of one robot in any state (incl. none).
+
+        The exact lower-level solver enumerates this many options per robot, so a tight bound
+        makes it fast. Defaults to ``n_guards``.
+        """
+        return self.n_guards
+
+    @property
+    @abc.abstractmethod
+    def move_space(self) -> ContinuousMoves | DiscreteMoves:
+        """The per-robot move space."""
+
+    @property
+    @abc.abstractmethod
+    def max_steps(self) -> int:
+        """Episode horizon (truncation)."""
+
+    @property
+    @abc.abstractmethod
+    def obs_dim(self) -> int:
+        """Length of one robot's local observation."""
+
+    @property
+    @abc.abstractmethod
+    def state_dim(self) -> int:
+        """Length of the global state vector given to centralised critics and mixers."""
+
+    @property
+    def reward_scale(self) -> float:
+        """Factor applied to rewards for learning only (reported returns are unscaled)."""
+        return 1.0
+
+    # ---- dynamics ----------
+    @abc.abstractmethod
+    def reset(self, key: jax.Array) -> Any:
+        """Initial state."""
+
+    @abc.abstractmethod
+    def transition(self, state: Any, x: jax.Array) -> Any:
+        """``s' = T(s, x)``; increments the step counter. Depends on the move only."""
+
+    @abc.abstractmethod
+    def utility(self, state: Any, x: jax.Array, y: jax.Array) -> jax.Array:
+        """Team reward ``U(s, x, y)`` of one step, excluding the goal bonus."""
+
+    @abc.abstractmethod
+    def guard_mask(self, state: Any, x: jax.Array) -> jax.Array:
+        """bool[n, Y]: feasible guards given the state and the moves; column 0 is always True."""
+
+    def move_mask(self, state: Any) -> jax.Array:
+        """bool[n, X]: valid discrete moves. Only for ``DiscreteMoves`` tasks."""
+        raise TypeError(f"{type(self).__name__} has continuous moves; it has no move_mask")
+
+    @abc.abstractmethod
+    def arrived(self, state: Any) -> jax.Array:
+        """bool[n]: robots at their target."""
+
+    def done(self, state: Any) -> jax.Array:
+        """Team terminal: every robot arrived."""
+        return jnp.all(self.arrived(state))
+
+    @abc.abstractmethod
+    def truncated(self, state: Any) -> jax.Array:
+        """The horizon was reached without termination."""
+
+    @abc.abstractmethod
+    def goal_bonus(self, state: Any, next_state: Any) -> jax.Array:
+        """One-time bonus paid on the step where the whole team arrives."""
+
+    # ---- observation ----------
+    @abc.abstractmethod
+    def neighbours(self, state: Any) -> jax.Array:
+        """bool[n, n]: ``[i, j]`` is True when robot i observes robot j (diagonal False)."""
+
+    @abc.abstractmethod
+    def observe(self, state: Any) -> jax.Array:
+        """float[n, obs_dim]: local observations; unobserved robots are zeroed and masked."""
+
+    @abc.abstractmethod
+    def state_vector(self, state: Any) -> jax.Array:
+        """float[state_dim]: the global state for centralised training."""
+
+    # ---- reference team ----------
+    @property
+    def n_naive_options(self) -> int:
+        """How many variants of the naive reference team exist (e.g. constant-speed levels)."""
+        raise NotImplementedError(f"{type(self).__name__} defines no naive reference team")
+
+    def naive_moves(self, state: Any, option: jax.Array) -> jax.Array:
+        """Moves of the naive team's variant ``option`` (its guards are chosen greedily)."""
+        raise NotImplementedError(f"{type(self).__name__} defines no naive reference team")
+
+    def shaping(self, state: Any, next_state: Any, gamma: float) -> jax.Array:
+        """Potential-based shaping ``F = gamma * phi(s') - phi(s)``; training signal only."""
+        return jnp.zeros((), jnp.float32)
+
+
+@struct.dataclass
+class Step:
+    """Outcome of one environment step taken by :func:`step`."""
+
+    next_state: Any
+    reward: jax.Array  # U(s, x, y) + goal bonus: the unshaped task reward
+    utility: jax.Array  # U(s, x, y) alone
+    terminated: jax.Array  # all robots arrived at next_state
+    truncated: jax.Array  # horizon reached at next_state without termination
+
+
+def step(env: Environment, state: Any, x: jax.Array, y: jax.Array) -> Step:
+    """One step of the task: transition on the move, reward on move and guard."""
+    u = env.utility(state, x, y)
+    nxt = env.transition(state, x)
+    term = env.done(nxt)
+    return Step(
+        next_state=nxt,
+        reward=u + env.goal_bonus(state, nxt),
+        utility=u,
+        terminated=term,
+        truncated=jnp.logical_and(env.truncated(nxt), jnp.logical_not(term)),
+    )
+
+
+def episode_over(env: Environment, state: Any) -> jax.Array:
+    """True once an episode has terminated or been truncated."""
+    return jnp.logical_or(env.done(state), env.truncated(state))

@@ -1,0 +1,359 @@
+"""Route traversal (paper §V-A, SPEC §2a): continuous move (velocity), discrete guard (adversary).
+
+Robots travel a 1-D route ``[0, length]``. Adversary ``j`` has an impact zone
+``[start_j, end_j]`` with a triangular risk profile peaking at ``peak_pos_j`` with value
+``peak_j``. Guarding ``j`` (guard index ``j``, 1-based; 0 = none) is feasible while the robot is in
+the zone and discounts adversary ``j``'s cost to *every* robot by
+``alpha = 1 - beta * (v_max - |x|) / v_max`` (stacking multiplicatively over guards):
+
+    U = - sum_i sum_j [prod_k alpha^{k,j}] c_j(s^i) - delta
+
+The paper writes ``x^k`` where we write ``|x^k|``: with negative velocities its form would make
+alpha exceed 1 or go negative. Risk is taken at the position before the move; robots that have
+arrived stay at ``length``, accrue no cost and count as stationary (speed 0) when they guard.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from bicl.envs.protocol import ContinuousMoves, Environment
+from bicl.errors import InvalidParamError
+
+
+@struct.dataclass
+class RouteParams:
+    """Route task parameters. Static fields fix shapes; the rest are pytree leaves."""
+
+    n_robots: int = struct.field(pytree_node=False)
+    max_steps: int = struct.field(pytree_node=False)
+    guard_bound: int = struct.field(pytree_node=False)  # 1 + deepest zone overlap
+    reward_scale: float = struct.field(pytree_node=False)
+    length: float
+    v_max: float
+    beta: float
+    delta: float
+    goal_bonus: float
+    start_spread: float
+    shaping_coef: float
+    sensing_radius: float
+    zones: jax.Array  # float[m, 4]: start, peak position, end, peak value
+    comm_graph: jax.Array | None  # bool[n, n] fixed graph; None = sensing radius
+
+
+@struct.dataclass
+class RouteState:
+    pos: jax.Array  # float[n]
+    t: jax.Array  # int32 step counter
+
+
+def zone_risk(pos: jax.Array, zones: jax.Array) -> jax.Array:
+    """float[..., m]: triangular risk ``c_j(pos)`` of each zone (zero outside ``[start, end]``)."""
+    a, d, b, peak = (zones[:, k] for k in range(4))
+    p = pos[..., None]
+    left = peak * (p - a) / jnp.where(d > a, d - a, 1.0)
+    right = peak * (b - p) / jnp.where(b > d, b - d, 1.0)
+    rising = jnp.where(d > a, left, peak)  # degenerate side: vertical edge
+    falling = jnp.where(b > d, right, peak)
+    val = jnp.where(p <= d, rising, falling)
+    return jnp.where((p >= a) & (p <= b), val, 0.0)
+
+
+def overlap_depth(zones: np.ndarray, length: float) -> int:
+    """Largest number of zones that contain one point of ``[0, length]`` (inclusive ends)."""
+    if len(zones) == 0:
+        return 0
+    starts, ends = zones[:, 0], zones[:, 2]
+    pts = np.clip(np.concatenate([starts, [0.0, length]]), 0.0, length)
+    return int(max(np.sum((starts <= p) & (p <= ends)) for p in pts))
+
+
+#: constant speeds the naive team searches over: v_max * k / NAIVE_SPEED_LEVELS, k = 1..
+NAIVE_SPEED_LEVELS = 30
+
+
+class RouteEnv(Environment):
+    """The route traversal task. Build it with :func:`make_route` or ``bicl.make``."""
+
+    params: RouteParams
+
+    @property
+    def n_robots(self) -> int:
+        return self.params.n_robots
+
+    @property
+    def n_zones(self) -> int:
+        return int(self.params.zones.shape[0])
+
+    @property
+    def n_guards(self) -> int:
+        return self.n_zones + 1
+
+    @property
+    def guard_options_bound(self) -> int:
+        return self.params.guard_bound
+
+    @property
+    def move_space(self) -> ContinuousMoves:
+        return ContinuousMoves(low=-self.params.v_max, high=self.params.v_max)
+
+    @property
+    def max_steps(self) -> int:
+        return self.params.max_steps
+
+    @property
+    def obs_dim(self) -> int:
+        return 2 + 2 * self.n_robots
+
+    @property
+    def state_dim(self) -> int:
+        return 2 * self.n_robots + 1
+
+    @property
+    def reward_scale(self) -> float:
+        return self.params.reward_scale
+
+    def reset(self, key: jax.Array) -> RouteState:
+        p = self.params
+        pos = jax.random.uniform(key, (p.n_robots,), minval=0.0, maxval=1.0) * p.start_spread
+        return RouteState(pos=jnp.clip(pos, 0.0, p.length), t=jnp.zeros((), jnp.int32))
+
+    def arrived(self, state: RouteState) -> jax.Array:
+        return state.pos >= self.params.length
+
+    def transition(self, state: RouteState, x: jax.Array) -> RouteState:
+        p = self.params
+        v = jnp.clip(x, -p.v_max, p.v_max)
+        moved = jnp.clip(state.pos + v, 0.0, p.length)
+        pos = jnp.where(self.arrived(state), state.pos, moved)
+        return RouteState(pos=pos, t=state.t + 1)
+
+    def guard_factor(self, state: RouteState, x: jax.Array) -> jax.Array:
+        """float[n]: alpha a robot applies to the zone it guards (arrived robots: speed 0)."""
+        p = self.params
+        speed = jnp.where(self.arrived(state), 0.0, jnp.abs(jnp.clip(x, -p.v_max, p.v_max)))
+        return 1.0 - p.beta * (p.v_max - speed) / p.v_max
+
+    def guard_mask(self, state: RouteState, x: jax.Array) -> jax.Array:
+        z = self.params.zones
+        inside = (state.pos[:, None] >= z[None, :, 0]) & (state.pos[:, None] <= z[None, :, 2])
+        return jnp.concatenate([jnp.ones((self.n_robots, 1), bool), inside], axis=1)
+
+    def utility(self, state: RouteState, x: jax.Array, y: jax.Array) -> jax.Array:
+        p = self.params
+        arrived = self.arrived(state)
+        risk = zone_risk(state.pos, p.zones) * (~arrived)[:, None]  # [n, m]
+        feasible = self.guard_mask(state, x)[:, 1:]
+        guards = (y[:, None] == jnp.arange(1, self.n_guards)[None, :]) & feasible  # [n, m]
+        f = self.guard_factor(state, x)
+        discount = jnp.prod(jnp.where(guards, f[:, None], 1.0), axis=0)  # [m]
+        cost = jnp.sum(risk.sum(axis=0) * discount)
+        return -cost - p.delta * (~jnp.all(arrived))
+
+    def truncated(self, state: RouteState) -> jax.Array:
+        return state.t >= self.params.max_steps
+
+    def goal_bonus(self, state: RouteState, next_state: RouteState) -> jax.Array:
+        newly = self.done(next_state) & ~self.done(state)
+        return self.params.goal_bonus * newly
+
+    def neighbours(self, state: RouteState) -> jax.Array:
+        p = self.params
+        if p.comm_graph is not None:
+            adj = p.comm_graph
+        else:
+            adj = jnp.abs(state.pos[:, None] - state.pos[None, :]) <= p.sensing_radius
+        return adj & ~jnp.eye(self.n_robots, dtype=bool)
+
+    def observe(self, state: RouteState) -> jax.Array:
+        p = self.params
+        nb = self.neighbours(state)
+        rel = state.pos / p.length
+        own = jnp.stack([rel, self.arrived(state).astype(jnp.float32)], axis=1)
+        seen = jnp.where(nb, rel[None, :], 0.0)
+        return jnp.concatenate([own, seen, nb.astype(jnp.float32)], axis=1)
+
+    def state_vector(self, state: RouteState) -> jax.Array:
+        p = self.params
+        return jnp.concatenate(
+            [
+                state.pos / p.length,
+                self.arrived(state).astype(jnp.float32),
+                (state.t / p.max_steps)[None].astype(jnp.float32),
+            ]
+        )
+
+    @property
+    def n_naive_options(self) -> int:
+        return NAIVE_SPEED_LEVELS
+
+    def naive_moves(self, state: RouteState, option: jax.Array) -> jax.Array:
+        """Every robot at one constant speed ``v_max * (option + 1) / NAIVE_SPEED_LEVELS``."""
+        speed = self.params.v_max * (option + 1) / NAIVE_SPEED_LEVELS
+        return jnp.full((self.n_robots,), speed, jnp.float32)
+
+    def shaping(self, state: RouteState, next_state: RouteState, gamma: float) -> jax.Array:
+        return self.params.shaping_coef * jnp.sum(gamma * next_state.pos - state.pos)
+
+
+# --------------------------------------------------------------------------------------------
+# construction and validation
+
+ROUTE_DEFAULTS: dict[str, Any] = dict(
+    n_robots=3,
+    length=30.0,
+    v_max=3.0,
+    beta=0.6,
+    delta=1.0,
+    goal_bonus=10.0,
+    start_spread=0.0,
+    shaping_coef=0.2,
+    sensing_radius=math.inf,
+    zones=[[4.0, 9.0, 14.0, 5.0], [10.0, 15.0, 20.0, 5.0], [16.0, 21.0, 26.0, 5.0]],
+    comm_graph=None,
+    max_steps=50,
+    reward_scale=1.0 / 20.0,
+)
+
+
+def _num(name: str, value: Any) -> float:
+    try:
+        out = float(value)
+    except (TypeError, ValueError):
+        raise InvalidParamError(f"{name} must be a number, got {value!r}") from None
+    if math.isnan(out):
+        raise InvalidParamError(f"{name} must be a number, got nan")
+    return out
+
+
+def _int(name: str, value: Any) -> int:
+    if isinstance(value, bool) or not float(_num(name, value)).is_integer():
+        raise InvalidParamError(f"{name} must be an integer, got {value!r}")
+    return int(value)
+
+
+def make_route(**overrides: Any) -> RouteEnv:
+    """Build a route environment from ``ROUTE_DEFAULTS`` updated by ``overrides`` (validated)."""
+    unknown = sorted(set(overrides) - set(ROUTE_DEFAULTS))
+    if unknown:
+        raise InvalidParamError(
+            f"unknown route parameter {unknown[0]!r}; known: {', '.join(sorted(ROUTE_DEFAULTS))}"
+        )
+    cfg = {**ROUTE_DEFAULTS, **overrides}
+    n = _int("n_robots", cfg["n_robots"])
+    if n < 1:
+        raise InvalidParamError(f"n_robots must be >= 1, got {n}")
+    max_steps = _int("max_steps", cfg["max_steps"])
+    if max_steps < 1:
+        raise InvalidParamError(f"max_steps must be >= 1, got {max_steps}")
+    length = _num("length", cfg["length"])
+    v_max = _num("v_max", cfg["v_max"])
+    beta = _num("beta", cfg["beta"])
+    if not (math.isfinite(length) and length > 0):
+        raise InvalidParamError(f"length must be a positive number, got {length}")
+    if not (math.isfinite(v_max) and v_max > 0):
+        raise InvalidParamError(f"v_max must be > 0, got {v_max}")
+    if not 0.0 < beta < 1.0:
+        raise InvalidParamError(f"beta must be in (0, 1), got {beta}")
+    delta, bonus = _num("delta", cfg["delta"]), _num("goal_bonus", cfg["goal_bonus"])
+    spread = _num("start_spread", cfg["start_spread"])
+    if not 0.0 <= spread <= length:
+        raise InvalidParamError(f"start_spread must be in [0, length], got {spread}")
+    radius = _num("sensing_radius", cfg["sensing_radius"])
+    if radius < 0:
+        raise InvalidParamError(f"sensing_radius must be >= 0, got {radius}")
+    try:
+        zones = np.asarray(cfg["zones"], dtype=np.float64)
+    except (TypeError, ValueError):
+        zones = None
+    if zones is not None and zones.size == 0:
+        zones = zones.reshape(0, 4)
+    if zones is None or zones.ndim != 2 or zones.shape[1] != 4:
+        raise InvalidParamError(
+            "zones must be a list of [start, peak position, end, peak value] rows"
+        )
+    for j, (a, d, b, peak) in enumerate(zones):
+        if not np.all(np.isfinite([a, d, b, peak])):
+            raise InvalidParamError(f"zone {j + 1} has a non-finite value")
+        if not (a < b and a <= d <= b):
+            raise InvalidParamError(
+                f"zone {j + 1} must satisfy start < end and start <= peak position <= end"
+            )
+        if peak < 0:
+            raise InvalidParamError(f"zone {j + 1} peak value must be >= 0, got {peak}")
+    graph = cfg["comm_graph"]
+    if graph is not None:
+        g = np.asarray(graph)
+        if g.shape != (n, n):
+            raise InvalidParamError(f"comm_graph must be a {n}x{n} 0/1 matrix")
+        graph = jnp.asarray(g.astype(bool))
+    params = RouteParams(
+        n_robots=n,
+        max_steps=max_steps,
+        guard_bound=1 + overlap_depth(zones, length),
+        reward_scale=_num("reward_scale", cfg["reward_scale"]),
+        length=length,
+        v_max=v_max,
+        beta=beta,
+        delta=delta,
+        goal_bonus=bonus,
+        start_spread=spread,
+        shaping_coef=_num("shaping_coef", cfg["shaping_coef"]),
+        sensing_radius=radius,
+        zones=jnp.asarray(zones, jnp.float32),
+        comm_graph=graph,
+    )
+    return RouteEnv(params=params)
+
+
+# --------------------------------------------------------------------------------------------
+# frozen presets. Zones overlap pairwise so that a slow robot guarding an overlap protects a
+# fast team in two zones at once; slope 1 ("risk slope eta = 1"): peak value = rise length.
+
+_M3 = [[4.0, 9.0, 14.0, 5.0], [10.0, 15.0, 20.0, 5.0], [16.0, 21.0, 26.0, 5.0]]
+_M4 = [
+    [3.0, 7.0, 11.0, 4.0],
+    [8.0, 13.0, 18.0, 5.0],
+    [15.0, 19.0, 23.0, 4.0],
+    [20.0, 25.0, 29.0, 5.0],
+]
+
+ROUTE_PRESETS: dict[str, dict[str, Any]] = {
+    "N3_M3": dict(n_robots=3, zones=_M3, sensing_radius=8.0),
+    "N4_M4": dict(n_robots=4, zones=_M4, sensing_radius=8.0),
+    "N5_M4": dict(n_robots=5, zones=_M4, sensing_radius=8.0),
+    # reduced sensing: each robot sees only robots within 3 length units
+    "N5_M4*": dict(n_robots=5, zones=_M4, sensing_radius=3.0),
+}
+ROUTE_ALIASES = {"N5_M4s": "N5_M4*", "N5_M4_star": "N5_M4*"}
+
+
+def _route_factory(preset: str | None, **overrides: Any) -> RouteEnv:
+    from bicl.errors import UnknownEnvError
+
+    if preset is None:
+        return make_route(**overrides)
+    key = ROUTE_ALIASES.get(preset, preset)
+    if key not in ROUTE_PRESETS:
+        names = ", ".join(f"route/{k}" for k in ROUTE_PRESETS)
+        raise UnknownEnvError(f"unknown route preset {preset!r}; presets: {names}")
+    return make_route(**{**ROUTE_PRESETS[key], **overrides})
+
+
+def _route_names() -> list[str]:
+    return [f"route/{k}" for k in ROUTE_PRESETS]
+
+
+def _register() -> None:
+    from bicl.envs.registry import register
+
+    register("route", _route_factory, _route_names)
+
+
+_register()
