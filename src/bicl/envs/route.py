@@ -215,9 +215,9 @@ ROUTE_DEFAULTS: dict[str, Any] = dict(
     start_spread=0.0,
     shaping_coef=0.2,
     sensing_radius=math.inf,
-    zones=[[4.0, 9.0, 14.0, 5.0], [10.0, 15.0, 20.0, 5.0], [16.0, 21.0, 26.0, 5.0]],
+    zones=[[4.0, 9.0, 14.0, 2.5], [10.0, 15.0, 20.0, 2.5], [16.0, 21.0, 26.0, 2.5]],
     comm_graph=None,
-    max_steps=50,
+    max_steps=60,
     reward_scale=1.0 / 20.0,
 )
 
@@ -313,15 +313,17 @@ def make_route(**overrides: Any) -> RouteEnv:
 
 
 # --------------------------------------------------------------------------------------------
-# frozen presets. Zones overlap pairwise so that a slow robot guarding an overlap protects a
-# fast team in two zones at once; slope 1 ("risk slope eta = 1"): peak value = rise length.
+# frozen presets. Zones overlap pairwise so that a slow robot guarding an overlap protects the
+# team in two zones at once. Risk peaks are chosen so that (with delta = 1, horizon 60) staying
+# at the start is clearly worse than crossing, and crossing with good guards clearly beats
+# crossing without: on N5_M4 no-guard -49.75 vs constant-speed greedy guards -32.8, stay -60.
 
-_M3 = [[4.0, 9.0, 14.0, 5.0], [10.0, 15.0, 20.0, 5.0], [16.0, 21.0, 26.0, 5.0]]
+_M3 = [[4.0, 9.0, 14.0, 2.5], [10.0, 15.0, 20.0, 2.5], [16.0, 21.0, 26.0, 2.5]]
 _M4 = [
-    [3.0, 7.0, 11.0, 4.0],
-    [8.0, 13.0, 18.0, 5.0],
-    [15.0, 19.0, 23.0, 4.0],
-    [20.0, 25.0, 29.0, 5.0],
+    [3.0, 7.0, 11.0, 1.5],
+    [8.0, 13.0, 18.0, 2.0],
+    [15.0, 19.0, 23.0, 1.5],
+    [20.0, 25.0, 29.0, 2.0],
 ]
 
 ROUTE_PRESETS: dict[str, dict[str, Any]] = {

@@ -1,0 +1,90 @@
+"""The algorithm interface every learner (Bi-CL and the baselines) implements.
+
+An algorithm turns a protocol environment into three pure functions over a pytree state:
+``init(key, hp)``, ``iteration(state, hp, key)`` (collect ``n_envs`` episodes and learn), and
+the policies used for evaluation. The trainer vmaps them over seeds and hyper-parameter grids.
+"""
+
+from __future__ import annotations
+
+import abc
+import importlib
+from typing import Any, ClassVar
+
+import jax
+from flax import struct
+
+from bicl.envs.protocol import Environment
+from bicl.errors import BiclError
+from bicl.evaluation import Policy
+
+
+@struct.dataclass
+class HParams:
+    """Per-run hyper-parameters that may differ inside one vmapped sweep."""
+
+    c: float = 0.0  # alignment penalty scale c (0 = no penalty)
+    penalty_rate: float = 2e-3  # beta_c of the schedule (not the route discount beta)
+    h: float = 3000.0  # schedule midpoint (episodes)
+
+
+@struct.dataclass
+class TrainConfig:
+    """Settings shared by every algorithm (static: they fix shapes and loop lengths)."""
+
+    episodes: int = struct.field(pytree_node=False, default=6000)
+    n_envs: int = struct.field(pytree_node=False, default=8)  # episodes collected per iteration
+    eval_every: int = struct.field(pytree_node=False, default=200)  # episodes between evals
+    eval_episodes: int = struct.field(pytree_node=False, default=30)
+    gamma: float = struct.field(pytree_node=False, default=0.995)
+    batch_size: int = struct.field(pytree_node=False, default=128)
+    buffer_size: int = struct.field(pytree_node=False, default=20_000)
+    warmup: int = struct.field(pytree_node=False, default=1_000)  # transitions before updates
+
+
+class Algorithm(abc.ABC):
+    """One learning algorithm over the environment protocol."""
+
+    name: ClassVar[str]
+    #: the typed config class of this algorithm's own hyper-parameters
+    config_cls: ClassVar[type]
+    #: whether the algorithm's training uses the lower-level optimiser (Bi-CL) or not
+    uses_optimiser: ClassVar[bool] = False
+
+    def __init__(self, env: Environment, train: TrainConfig, cfg: Any = None):
+        self.env, self.train = env, train
+        self.cfg = cfg if cfg is not None else self.config_cls()
+
+    @abc.abstractmethod
+    def init(self, key: jax.Array, hp: HParams) -> Any:
+        """Initial learner state; must have an int ``episode`` field (episodes so far)."""
+
+    @abc.abstractmethod
+    def iteration(self, state: Any, hp: HParams, key: jax.Array) -> tuple[Any, dict]:
+        """Collect ``train.n_envs`` episodes, learn, return the new state and scalar metrics."""
+
+    @abc.abstractmethod
+    def decentralised_policy(self, state: Any) -> Policy:
+        """Each robot acts on its own observation only (T-Reward)."""
+
+    def training_policy(self, state: Any, hp: HParams) -> Policy:
+        """The policy training sees (RL-Reward); baselines: the decentralised one."""
+        return self.decentralised_policy(state)
+
+    @abc.abstractmethod
+    def parameters(self, state: Any) -> Any:
+        """The learned network parameters (hashed into ``params_sha256``)."""
+
+
+#: algorithm name -> "module:Class"; each algorithm is one module
+ALGORITHMS: dict[str, str] = {
+    "bicl": "bicl.algos.bicl:BiCL",
+}
+
+
+def get_algorithm(name: str) -> type[Algorithm]:
+    """The algorithm class registered as ``name``."""
+    if name not in ALGORITHMS:
+        raise BiclError(f"unknown algorithm {name!r}; known: {', '.join(sorted(ALGORITHMS))}")
+    module, cls = ALGORITHMS[name].split(":")
+    return getattr(importlib.import_module(module), cls)

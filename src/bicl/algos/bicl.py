@@ -1,0 +1,158 @@
+"""Bi-CL (paper Algorithm 1).
+
+Per step: an exploratory move ``x^i`` from the upper level ``pi_hat^i``, the imitation policies'
+probabilities ``p_eta^i``, the lower level ``y* = argmax_y U(s, x, y) - c_k sum_i H_i`` solved
+exactly by :func:`bicl.solve_guards`, the reward ``U(s, x, y*)`` (+ goal bonus, + shaping for the
+training signal), a FIFO replay buffer, and one update of the upper level and of ``eta``.
+
+The upper level is chosen by the protocol's move space: continuous moves -> independent
+deterministic actors with one centralised critic ``Q(s, x)`` (MADDPG over ``x`` only); discrete
+moves -> QMIX over ``x`` only. Both are the same learners the baselines use, with the move-only
+codecs.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from bicl.alignment import penalty_schedule
+from bicl.algos.base import Algorithm, HParams, TrainConfig
+from bicl.envs.protocol import ContinuousMoves, Environment
+from bicl.learners.ddpg import DDPG, DDPGConfig, VelocityCodec
+from bicl.learners.imitation import Imitation, ImitationConfig
+from bicl.learners.qmix import QMIX, MoveCodec, QMIXConfig
+from bicl.replay import make_replay
+from bicl.solvers.lower_level import solve_guards
+from bicl.training.offpolicy import offpolicy_iteration
+
+
+@struct.dataclass
+class BiCLConfig:
+    """Bi-CL hyper-parameters: the upper level's (by move space), and the imitation level's."""
+
+    ddpg: DDPGConfig = DDPGConfig()
+    qmix: QMIXConfig = QMIXConfig()
+    imitation: ImitationConfig = ImitationConfig()
+
+
+@struct.dataclass
+class BiCLState:
+    upper: Any
+    eta: Any
+    buffer: Any
+    episode: jax.Array
+
+
+class BiCL(Algorithm):
+    """Bi-level Coordination Learning over any protocol environment."""
+
+    name = "bicl"
+    config_cls = BiCLConfig
+    uses_optimiser = True
+
+    def __init__(self, env: Environment, train: TrainConfig, cfg: BiCLConfig | None = None):
+        super().__init__(env, train, cfg)
+        if isinstance(env.move_space, ContinuousMoves):
+            self.upper = DDPG(env, VelocityCodec(env), self.cfg.ddpg, train.gamma)
+            self.upper_key = "feats"
+            self.upper_losses = ("critic_loss", "actor_loss")
+        else:
+            self.upper = QMIX(env, MoveCodec(env), self.cfg.qmix, train.gamma)
+            self.upper_key = "option"
+            self.upper_losses = ("td_loss",)
+        self.eta = Imitation(env, self.cfg.imitation)
+        self.buffer = make_replay(train.buffer_size, max(train.warmup, 1), train.batch_size)
+
+    # -- state ------------------------------------------------------------------------------
+    def _sample_transition(self) -> dict:
+        env = self.env
+        s = env.reset(jax.random.PRNGKey(0))
+        x = self._zero_moves()
+        if self.upper_key == "feats":
+            extra = jnp.zeros((env.n_robots, self.upper.codec.feature_dim), jnp.float32)
+        else:
+            extra = jnp.zeros((env.n_robots,), jnp.int32)
+        y = jnp.zeros((env.n_robots,), jnp.int32)
+        return {
+            "state": s,
+            "x": x,
+            "y": y,
+            "reward": jnp.zeros(()),
+            "next_state": s,
+            "terminated": jnp.zeros((), bool),
+            "valid": jnp.zeros((), bool),
+            self.upper_key: extra,
+        }
+
+    def _zero_moves(self) -> jax.Array:
+        if isinstance(self.env.move_space, ContinuousMoves):
+            return jnp.zeros((self.env.n_robots,), jnp.float32)
+        return jnp.zeros((self.env.n_robots,), jnp.int32)
+
+    def init(self, key: jax.Array, hp: HParams) -> BiCLState:
+        ku, ke = jax.random.split(key)
+        return BiCLState(
+            upper=self.upper.init(ku),
+            eta=self.eta.init(ke),
+            buffer=self.buffer.init(self._sample_transition()),
+            episode=jnp.zeros((), jnp.int32),
+        )
+
+    def parameters(self, state: BiCLState) -> Any:
+        up = state.upper
+        upper = {"actor": up.actor, "critic": up.critic} if self.upper_key == "feats" else up.params
+        return {"upper": upper, "eta": state.eta.params}
+
+    # -- acting -----------------------------------------------------------------------------
+    def c_k(self, state: BiCLState, hp: HParams) -> jax.Array:
+        """The penalty coefficient of the current training episode."""
+        return penalty_schedule(state.episode, hp.c, hp.penalty_rate, hp.h)
+
+    def _lower_level(self, state: BiCLState, hp: HParams, env_state, x):
+        probs = self.eta.probs(state.eta.params, env_state, x)
+        return solve_guards(self.env, env_state, x, probs, self.c_k(state, hp))
+
+    def iteration(self, state: BiCLState, hp: HParams, key: jax.Array):
+        def act(st, env_state, k):
+            (x, _), extra = self.upper.explore(st.upper, env_state, k, st.episode)
+            y = self._lower_level(st, hp, env_state, x)
+            return x, y, {self.upper_key: extra}
+
+        def learn(st, batch, k):
+            upper, losses = self.upper.update(st.upper, batch, k)
+            eta, eta_loss = self.eta.update(
+                st.eta, batch["state"], batch["x"], batch["y"], batch["valid"]
+            )
+            return st.replace(upper=upper, eta=eta), {**losses, "imitation_loss": eta_loss}
+
+        new, metrics = offpolicy_iteration(
+            self.env,
+            self.train.n_envs,
+            self.train.gamma,
+            self.buffer,
+            state,
+            act,
+            learn,
+            self.upper_losses + ("imitation_loss",),
+            key,
+        )
+        metrics["c_k"] = self.c_k(state, hp)
+        return new, metrics
+
+    def decentralised_policy(self, state: BiCLState):
+        def act(env_state, key):
+            x, _ = self.upper.greedy(state.upper, env_state)
+            return x, self.eta.greedy(state.eta.params, env_state, x)
+
+        return act
+
+    def training_policy(self, state: BiCLState, hp: HParams):
+        def act(env_state, key):
+            x, _ = self.upper.greedy(state.upper, env_state)
+            return x, self._lower_level(state, hp, env_state, x)
+
+        return act

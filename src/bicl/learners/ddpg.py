@@ -1,0 +1,174 @@
+"""MADDPG machinery: independent deterministic actors ``pi^i(o^i)`` and one centralised critic
+``Q(s, a)`` over the global state and every robot's action features, with target networks.
+
+What an "action" is comes from a codec, so the same learner is Bi-CL's route upper level
+(action = velocity only, :class:`VelocityCodec`) and the MADDPG baseline (velocity + a
+Gumbel-softmax guard, a codec defined with that baseline).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Protocol
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from bicl.envs.protocol import ContinuousMoves, Environment
+from bicl.networks import MLP, PerRobot, soft_update
+
+
+class DDPGCodec(Protocol):
+    """Maps actor outputs to env actions and to the critic's action features."""
+
+    raw_dim: int  # actor output width per robot
+    feature_dim: int  # critic feature width per robot
+
+    def features(self, env: Environment, state: Any, raw: jax.Array, key: jax.Array):
+        """Differentiable critic features [n, feature_dim] of the actor output (policy)."""
+
+    def explore(self, env: Environment, state: Any, raw: jax.Array, key: jax.Array, noise):
+        """Exploratory env action ``(x, y or None)`` and its critic features [n, f]."""
+
+    def greedy(self, env: Environment, state: Any, raw: jax.Array):
+        """Deterministic env action ``(x, y or None)`` for evaluation."""
+
+
+class VelocityCodec:
+    """Action = velocity ``x = v_max tanh(raw)``; features ``x / v_max``; Gaussian exploration."""
+
+    raw_dim = 1
+    feature_dim = 1
+
+    def __init__(self, env: Environment):
+        space = env.move_space
+        if not isinstance(space, ContinuousMoves):
+            raise TypeError("VelocityCodec needs a task with continuous moves")
+        self.v_max = space.high
+
+    def features(self, env, state, raw, key):
+        return jnp.tanh(raw)
+
+    def explore(self, env, state, raw, key, noise):
+        u = jnp.clip(jnp.tanh(raw) + noise * jax.random.normal(key, raw.shape), -1.0, 1.0)
+        return (self.v_max * u[:, 0], None), u
+
+    def greedy(self, env, state, raw):
+        return self.v_max * jnp.tanh(raw[:, 0]), None
+
+
+@struct.dataclass
+class DDPGConfig:
+    """Hyper-parameters of the actor-critic learner (defaults shared by Bi-CL and MADDPG)."""
+
+    hidden: tuple[int, ...] = struct.field(pytree_node=False, default=(64, 64))
+    actor_lr: float = struct.field(pytree_node=False, default=1e-3)
+    critic_lr: float = struct.field(pytree_node=False, default=1e-3)
+    tau: float = struct.field(pytree_node=False, default=0.01)
+    noise_start: float = struct.field(pytree_node=False, default=0.5)  # std, fraction of range
+    noise_end: float = struct.field(pytree_node=False, default=0.05)
+    noise_decay_episodes: int = struct.field(pytree_node=False, default=3000)
+    grad_clip: float = struct.field(pytree_node=False, default=10.0)
+
+
+@struct.dataclass
+class DDPGState:
+    actor: Any
+    actor_target: Any
+    critic: Any
+    critic_target: Any
+    actor_opt: optax.OptState
+    critic_opt: optax.OptState
+
+
+class DDPG:
+    """Actors + centralised critic over ``codec`` actions."""
+
+    def __init__(self, env: Environment, codec: DDPGCodec, cfg: DDPGConfig, gamma: float):
+        self.env, self.codec, self.cfg, self.gamma = env, codec, cfg, gamma
+        self.actor = PerRobot(MLP(cfg.hidden, codec.raw_dim, out_scale=0.1), env.n_robots)
+        self.critic = MLP(cfg.hidden, 1)
+        self.actor_tx = optax.chain(optax.clip_by_global_norm(cfg.grad_clip), optax.adam(cfg.actor_lr))
+        self.critic_tx = optax.chain(
+            optax.clip_by_global_norm(cfg.grad_clip), optax.adam(cfg.critic_lr)
+        )
+        self.critic_in = env.state_dim + env.n_robots * codec.feature_dim
+
+    def init(self, key: jax.Array) -> DDPGState:
+        ka, kc = jax.random.split(key)
+        actor = self.actor.init(ka, jnp.zeros((self.env.n_robots, self.env.obs_dim)))
+        critic = self.critic.init(kc, jnp.zeros((self.critic_in,)))
+        return DDPGState(
+            actor=actor,
+            actor_target=actor,
+            critic=critic,
+            critic_target=critic,
+            actor_opt=self.actor_tx.init(actor),
+            critic_opt=self.critic_tx.init(critic),
+        )
+
+    def noise(self, episode: jax.Array) -> jax.Array:
+        """Exploration std, decaying linearly over ``noise_decay_episodes``."""
+        c = self.cfg
+        frac = jnp.clip(episode / max(c.noise_decay_episodes, 1), 0.0, 1.0)
+        return c.noise_start + frac * (c.noise_end - c.noise_start)
+
+    def raw(self, actor_params, state) -> jax.Array:
+        return self.actor.apply(actor_params, self.env.observe(state))
+
+    def explore(self, ds: DDPGState, state, key, episode):
+        """Exploratory action of one env state: ``((x, y or None), features)``."""
+        return self.codec.explore(self.env, state, self.raw(ds.actor, state), key, self.noise(episode))
+
+    def greedy(self, ds: DDPGState, state):
+        return self.codec.greedy(self.env, state, self.raw(ds.actor, state))
+
+    def q(self, critic_params, state, feats) -> jax.Array:
+        inp = jnp.concatenate([self.env.state_vector(state), feats.reshape(-1)])
+        return self.critic.apply(critic_params, inp)[0]
+
+    def update(self, ds: DDPGState, batch: dict, key: jax.Array):
+        """One critic and one actor step on a batch with keys ``state, feats, reward,
+        next_state, terminated, valid``. Returns the new state and losses."""
+        env = self.env
+        w = batch["valid"].astype(jnp.float32)
+        norm = jnp.maximum(w.sum(), 1.0)
+        B = w.shape[0]
+        k_next, k_pol = jax.random.split(key)
+
+        def target_feats(s, k):
+            return self.codec.features(env, s, self.raw(ds.actor_target, s), k)
+
+        nf = jax.vmap(target_feats)(batch["next_state"], jax.random.split(k_next, B))
+        q_next = jax.vmap(lambda s, f: self.q(ds.critic_target, s, f))(batch["next_state"], nf)
+        not_term = 1.0 - batch["terminated"].astype(jnp.float32)
+        target = jax.lax.stop_gradient(batch["reward"] + self.gamma * not_term * q_next)
+
+        def critic_loss(cp):
+            q = jax.vmap(lambda s, f: self.q(cp, s, f))(batch["state"], batch["feats"])
+            return jnp.sum(w * (q - target) ** 2) / norm
+
+        c_loss, c_grad = jax.value_and_grad(critic_loss)(ds.critic)
+        c_upd, c_opt = self.critic_tx.update(c_grad, ds.critic_opt, ds.critic)
+        critic = optax.apply_updates(ds.critic, c_upd)
+
+        def actor_loss(ap):
+            def one(s, k):
+                return self.q(critic, s, self.codec.features(env, s, self.raw(ap, s), k))
+
+            q = jax.vmap(one)(batch["state"], jax.random.split(k_pol, B))
+            return -jnp.sum(w * q) / norm
+
+        a_loss, a_grad = jax.value_and_grad(actor_loss)(ds.actor)
+        a_upd, a_opt = self.actor_tx.update(a_grad, ds.actor_opt, ds.actor)
+        actor = optax.apply_updates(ds.actor, a_upd)
+        new = DDPGState(
+            actor=actor,
+            actor_target=soft_update(ds.actor_target, actor, self.cfg.tau),
+            critic=critic,
+            critic_target=soft_update(ds.critic_target, critic, self.cfg.tau),
+            actor_opt=a_opt,
+            critic_opt=c_opt,
+        )
+        return new, {"critic_loss": c_loss, "actor_loss": a_loss}

@@ -1,0 +1,32 @@
+"""Encodings of moves for network inputs, decided by the protocol's move space."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from bicl.envs.protocol import ContinuousMoves, Environment
+
+
+def move_feature_dim(env: Environment) -> int:
+    """Width of one robot's move encoding."""
+    space = env.move_space
+    return 1 if isinstance(space, ContinuousMoves) else space.n
+
+
+def move_features(env: Environment, x: jax.Array) -> jax.Array:
+    """float[n, f]: continuous moves scaled to [-1, 1]; discrete moves one-hot."""
+    space = env.move_space
+    if isinstance(space, ContinuousMoves):
+        scale = jnp.maximum(jnp.abs(space.low), jnp.abs(space.high))
+        return (jnp.clip(x, space.low, space.high) / scale)[:, None].astype(jnp.float32)
+    return jax.nn.one_hot(x, space.n, dtype=jnp.float32)
+
+
+def local_move_context(env: Environment, state, x: jax.Array) -> jax.Array:
+    """float[n, (n + 1) f]: robot i's own move and its neighbours' moves ``x^{N_i}`` (others
+    zeroed), the extra input of the imitation policy ``eta^i(o^i, x^{N_i})``."""
+    f = move_features(env, x)  # [n, f]
+    nb = env.neighbours(state)  # [n, n]
+    seen = jnp.where(nb[:, :, None], f[None, :, :], 0.0).reshape(env.n_robots, -1)
+    return jnp.concatenate([f, seen], axis=1)

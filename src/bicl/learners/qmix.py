@@ -1,0 +1,138 @@
+"""QMIX machinery: per-robot utilities ``Q^i(o^i, a)`` over a masked discrete action set and a
+monotonic mixer over the global state, with target networks and epsilon-greedy exploration.
+
+The action set comes from a codec, so the same learner is Bi-CL's graph upper level (actions =
+moves only, :class:`MoveCodec`) and the QMIX baseline (actions = move x guard, defined with that
+baseline).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Protocol
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from bicl.envs.protocol import DiscreteMoves, Environment
+from bicl.networks import MLP, PerRobot, QMixer, masked_logits, soft_update
+
+
+class QMIXCodec(Protocol):
+    """A discrete per-robot action set with a state-dependent mask."""
+
+    n_options: int
+
+    def mask(self, env: Environment, state: Any) -> jax.Array:
+        """bool[n, n_options]: valid actions."""
+
+    def decode(self, env: Environment, state: Any, a: jax.Array):
+        """Env action ``(x, y or None)`` of option indices ``a`` int[n]."""
+
+
+class MoveCodec:
+    """Actions = the task's discrete moves (masked by ``move_mask``)."""
+
+    def __init__(self, env: Environment):
+        if not isinstance(env.move_space, DiscreteMoves):
+            raise TypeError("MoveCodec needs a task with discrete moves")
+        self.n_options = env.move_space.n
+
+    def mask(self, env, state):
+        return env.move_mask(state)
+
+    def decode(self, env, state, a):
+        return a, None
+
+
+@struct.dataclass
+class QMIXConfig:
+    """Hyper-parameters of the QMIX learner (defaults shared by Bi-CL and the QMIX baseline)."""
+
+    hidden: tuple[int, ...] = struct.field(pytree_node=False, default=(64, 64))
+    lr: float = struct.field(pytree_node=False, default=1e-3)
+    tau: float = struct.field(pytree_node=False, default=0.01)
+    mixer_embed: int = struct.field(pytree_node=False, default=32)
+    eps_start: float = struct.field(pytree_node=False, default=1.0)
+    eps_end: float = struct.field(pytree_node=False, default=0.05)
+    eps_decay_episodes: int = struct.field(pytree_node=False, default=3000)
+    grad_clip: float = struct.field(pytree_node=False, default=10.0)
+
+
+@struct.dataclass
+class QMIXState:
+    params: Any  # {"agent": ..., "mixer": ...}
+    target: Any
+    opt: optax.OptState
+
+
+class QMIX:
+    """Per-robot utilities + monotonic mixer over ``codec`` actions."""
+
+    def __init__(self, env: Environment, codec: QMIXCodec, cfg: QMIXConfig, gamma: float):
+        self.env, self.codec, self.cfg, self.gamma = env, codec, cfg, gamma
+        self.agent = PerRobot(MLP(cfg.hidden, codec.n_options), env.n_robots)
+        self.mixer = QMixer(env.n_robots, cfg.mixer_embed)
+        self.tx = optax.chain(optax.clip_by_global_norm(cfg.grad_clip), optax.adam(cfg.lr))
+
+    def init(self, key: jax.Array) -> QMIXState:
+        ka, km = jax.random.split(key)
+        n = self.env.n_robots
+        params = {
+            "agent": self.agent.init(ka, jnp.zeros((n, self.env.obs_dim))),
+            "mixer": self.mixer.init(km, jnp.zeros((n,)), jnp.zeros((self.env.state_dim,))),
+        }
+        return QMIXState(params=params, target=params, opt=self.tx.init(params))
+
+    def epsilon(self, episode: jax.Array) -> jax.Array:
+        """Exploration rate, decaying linearly over ``eps_decay_episodes``."""
+        c = self.cfg
+        frac = jnp.clip(episode / max(c.eps_decay_episodes, 1), 0.0, 1.0)
+        return c.eps_start + frac * (c.eps_end - c.eps_start)
+
+    def utilities(self, agent_params, state) -> jax.Array:
+        """float[n, A] masked utilities (invalid actions at -1e9)."""
+        q = self.agent.apply(agent_params, self.env.observe(state))
+        return masked_logits(q, self.codec.mask(self.env, state))
+
+    def greedy_options(self, qs: QMIXState, state) -> jax.Array:
+        return jnp.argmax(self.utilities(qs.params["agent"], state), axis=-1).astype(jnp.int32)
+
+    def greedy(self, qs: QMIXState, state):
+        return self.codec.decode(self.env, state, self.greedy_options(qs, state))
+
+    def explore(self, qs: QMIXState, state, key, episode):
+        """Epsilon-greedy over valid actions: ``((x, y or None), option indices)``."""
+        k_u, k_r = jax.random.split(key)
+        mask = self.codec.mask(self.env, state)
+        rand = jax.random.categorical(k_r, masked_logits(jnp.zeros(mask.shape), mask))
+        greedy = self.greedy_options(qs, state)
+        take_random = jax.random.uniform(k_u, greedy.shape) < self.epsilon(episode)
+        a = jnp.where(take_random, rand, greedy).astype(jnp.int32)
+        return self.codec.decode(self.env, state, a), a
+
+    def q_tot(self, params, state, a) -> jax.Array:
+        u = self.utilities(params["agent"], state)
+        chosen = jnp.take_along_axis(u, a[:, None], axis=1)[:, 0]
+        return self.mixer.apply(params["mixer"], chosen, self.env.state_vector(state))[0]
+
+    def update(self, qs: QMIXState, batch: dict, key: jax.Array):
+        """One TD step (double-Q targets) on a batch with keys ``state, option, reward,
+        next_state, terminated, valid``."""
+        w = batch["valid"].astype(jnp.float32)
+        norm = jnp.maximum(w.sum(), 1.0)
+        next_a = jax.vmap(lambda s: self.greedy_options(qs, s))(batch["next_state"])
+        q_next = jax.vmap(lambda s, a: self.q_tot(qs.target, s, a))(batch["next_state"], next_a)
+        not_term = 1.0 - batch["terminated"].astype(jnp.float32)
+        target = jax.lax.stop_gradient(batch["reward"] + self.gamma * not_term * q_next)
+
+        def loss_fn(p):
+            q = jax.vmap(lambda s, a: self.q_tot(p, s, a))(batch["state"], batch["option"])
+            return jnp.sum(w * (q - target) ** 2) / norm
+
+        loss, grads = jax.value_and_grad(loss_fn)(qs.params)
+        upd, opt = self.tx.update(grads, qs.opt, qs.params)
+        params = optax.apply_updates(qs.params, upd)
+        target_p = soft_update(qs.target, params, self.cfg.tau)
+        return QMIXState(params=params, target=target_p, opt=opt), {"td_loss": loss}

@@ -1,0 +1,73 @@
+"""Networks shared by every algorithm: MLPs, per-robot (independent) stacks, the QMIX mixer.
+
+Per-robot policies are *independent* networks, as in the paper: their parameters are stacked on a
+leading ``[n_robots]`` axis and applied with ``vmap`` (one network per robot, no weight sharing).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+
+class MLP(nn.Module):
+    """Plain MLP with ReLU hidden layers and a linear output."""
+
+    hidden: Sequence[int]
+    out: int
+    out_scale: float = 1.0  # scale of the last layer's init (small for policy heads)
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        for width in self.hidden:
+            x = nn.relu(nn.Dense(width)(x))
+        init = nn.initializers.variance_scaling(self.out_scale, "fan_avg", "uniform")
+        return nn.Dense(self.out, kernel_init=init)(x)
+
+
+class PerRobot:
+    """``n`` independent copies of a module: params stacked on axis 0, inputs ``[n, ...]``."""
+
+    def __init__(self, module: nn.Module, n: int):
+        self.module, self.n = module, n
+
+    def init(self, key: jax.Array, sample_input: jax.Array):
+        """Independent initialisations for each robot; ``sample_input`` is ``[n, d]``."""
+        keys = jax.random.split(key, self.n)
+        return jax.vmap(self.module.init)(keys, sample_input)
+
+    def apply(self, params, inputs: jax.Array) -> jax.Array:
+        """``inputs`` [n, d] -> outputs [n, out] (robot i uses params[i])."""
+        return jax.vmap(self.module.apply)(params, inputs)
+
+
+class QMixer(nn.Module):
+    """QMIX monotonic mixer: ``Q_tot = w2 . elu(w1^T q + b1) + b2`` with ``w >= 0`` from
+    hypernetworks over the global state (Rashid et al., 2018)."""
+
+    n_agents: int
+    embed: int = 32
+
+    @nn.compact
+    def __call__(self, q: jax.Array, state: jax.Array) -> jax.Array:
+        w1 = jnp.abs(nn.Dense(self.n_agents * self.embed)(state)).reshape(
+            self.n_agents, self.embed
+        )
+        b1 = nn.Dense(self.embed)(state)
+        w2 = jnp.abs(MLP((self.embed,), self.embed)(state))
+        b2 = MLP((self.embed,), 1)(state)[0]
+        hidden = nn.elu(q @ w1 + b1)
+        return hidden @ w2 + b2
+
+
+def masked_logits(logits: jax.Array, mask: jax.Array) -> jax.Array:
+    """Logits with invalid options at a large negative value (probability exactly 0)."""
+    return jnp.where(mask, logits, -1e9)
+
+
+def soft_update(target, online, tau: float):
+    """Polyak averaging ``target <- (1 - tau) target + tau online``."""
+    return jax.tree.map(lambda t, o: (1.0 - tau) * t + tau * o, target, online)

@@ -1,0 +1,1 @@
+"""Training: shared collection drivers, the vmapped trainer, run directories."""
