@@ -43,7 +43,7 @@ def make(name: str, **overrides: Any) -> Environment:
 
 
 # Task modules that register themselves on import; a new built-in task adds its module here.
-_BUILTIN = ("bicl.envs.route",)
+_BUILTIN = ("bicl.envs.route", "bicl.envs.graph")
 
 
 def _load_builtin() -> None:
