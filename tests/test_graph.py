@@ -597,3 +597,28 @@ def test_unreadable_files_refused(tmp_path):
         bicl.make("graph", path=f, n_robots=0)
     with pytest.raises(InvalidParamError, match="not both"):
         bicl.make("graph/sparse_3_5/0", path=f)
+
+
+def test_docs_json_example_loads(tmp_path):
+    text = (Path(__file__).parent.parent / "docs" / "graph.md").read_text()
+    block = text.split("```json\n", 1)[1].split("```", 1)[0]
+    f = tmp_path / "doc.json"
+    f.write_text(block)
+    env = bicl.make("graph", path=f)
+    assert env.n_nodes == 5 and env.n_edges == 5 and float(env.params.alpha_star) == 0.5
+    assert env.guard_options_bound == 3  # node 4 guards two edges
+
+
+def test_plot_graph_writes_png(tmp_path):
+    from bicl.graph_plots import draw_graph, graph_of, plot_graph, plot_graphs
+
+    env = bicl.make("graph/sparse_3_5/0")
+    g = graph_of(env)
+    assert g.number_of_edges() == env.n_edges
+    assert all(g[u][v]["weight"] > 0 for u, v in g.edges())
+    fig = plot_graph(env, tmp_path / "g.png", title="x", state=env.reset(None))
+    assert (tmp_path / "g.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    pos = draw_graph(env, fig.axes[0])
+    assert sorted(pos) == list(range(env.n_nodes))
+    plot_graphs([env, bicl.make("graph/dense_3_5/1")], tmp_path / "two.png", titles=["a", "b"])
+    assert (tmp_path / "two.png").stat().st_size > 1000
