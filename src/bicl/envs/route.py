@@ -326,12 +326,31 @@ _M4 = [
     [20.0, 25.0, 29.0, 2.0],
 ]
 
+# Large teams (Bi-CL at scale; the lower level needs solve_guards(method="auto") there). Peaks
+# are scaled by 5/n so the team-wide risk matches N5_M4: no guard -49.75 (N10) / -52.5 (N20),
+# constant-speed greedy guards -16.1 / -5.8, staying -60. Overlap depth stays 2 (guard bound 3).
+_M6 = [
+    [2.0, 5.0, 8.0, 1.5],
+    [6.0, 9.0, 12.0, 2.0],
+    [10.0, 13.0, 16.0, 1.5],
+    [14.0, 17.0, 20.0, 2.0],
+    [18.0, 21.0, 24.0, 1.5],
+    [22.0, 25.0, 28.0, 2.0],
+]
+
+
+def _scaled(zones: list[list[float]], factor: float) -> list[list[float]]:
+    return [[a, d, b, peak * factor] for a, d, b, peak in zones]
+
+
 ROUTE_PRESETS: dict[str, dict[str, Any]] = {
     "N3_M3": dict(n_robots=3, zones=_M3, sensing_radius=8.0),
     "N4_M4": dict(n_robots=4, zones=_M4, sensing_radius=8.0),
     "N5_M4": dict(n_robots=5, zones=_M4, sensing_radius=8.0),
     # reduced sensing: each robot sees only robots within 3 length units
     "N5_M4*": dict(n_robots=5, zones=_M4, sensing_radius=3.0),
+    "N10_M4": dict(n_robots=10, zones=_scaled(_M4, 0.5), sensing_radius=8.0),
+    "N20_M6": dict(n_robots=20, zones=_scaled(_M6, 0.25), sensing_radius=8.0),
 }
 ROUTE_ALIASES = {"N5_M4s": "N5_M4*", "N5_M4_star": "N5_M4*"}
 
