@@ -1,0 +1,502 @@
+"""Exact centralised optimum of a task instance (SPEC §6): the best team return any policy can get.
+
+``exact_optimum(env)`` runs finite-horizon backward induction over the *joint* state space from
+the reset state, with the exact lower level (``solve_guards``, ``c = 0``) inside every step:
+
+    V_h(s) = max_x [ max_y U(s, x, y) + bonus(s, T(s, x)) + V_{h-1}(T(s, x)) ],   V_0 = 0,
+
+with ``h`` the steps left before truncation and ``V_h(s) = 0`` once the whole team has arrived,
+so the value is exactly the undiscounted, unshaped return that a rollout of ``bicl.step`` gives
+(goal bonus included). The recursion stops early once ``V_h == V_{h-1}`` everywhere: the table
+is then the same for every longer horizon.
+
+Action sets:
+
+* **route**: integer velocities ``0..floor(v_max)`` per robot (Δt = 1), so from the all-at-0
+  start (``start_spread = 0``) positions stay on the lattice ``{0, 1, .., ceil(L) - 1, L}``.
+  This is the optimum over that action set, a lower bound on the task's true optimum:
+  continuous velocities could do slightly better (a robot crawling at 0.5 guards more cheaply
+  than one at 1 and is still in the zone next step), and so in principle could negative ones
+  (a robot stepping back into a zone to guard it).
+* **graph**: every move of ``move_mask`` (the task's whole action set): the true optimum.
+
+Symmetry: robots are interchangeable in both tasks (utility, dynamics, guard feasibility and the
+goal bonus are invariant under permuting robots, which :func:`is_symmetric` checks numerically
+before we rely on it), so a joint state is a multiset of per-robot local states, stored sorted:
+``C(P + n - 1, n)`` states instead of ``P^n``. Robots that share a local state have the same
+moves and permuting their moves permutes nothing else, so only sorted move-slot tuples are kept
+for them. An arrived route robot keeps one move (its move changes nothing).
+
+Layout: per state, its valid joint moves in lexicographic slot order (CSR: ``offsets``), with
+the reward and successor of every (state, move) pair batch-evaluated once by ``jit(vmap(...))``
+(rewards do not depend on ``t``); each backup is then a gather, a segment max and a segment
+argmax in NumPy. A done state has one zero-reward self-loop, so its value stays 0.
+
+Sizes are counted in closed form before any work: beyond ``max_states`` joint states,
+``max_pairs`` state-move pairs or ``max_evals`` utility evaluations (pairs x the guard
+enumeration's combinations) :class:`~bicl.errors.TooLargeError` says which limit and by how much.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import math
+import resource
+import time
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from bicl.envs.protocol import DiscreteMoves, Environment, step
+from bicl.errors import InvalidParamError, TooLargeError
+from bicl.solvers.lower_level import exact_combinations, solve_guards
+
+#: default limits, sized so the largest instance allowed runs in a few minutes on two CPU cores
+MAX_STATES = 2_000_000
+MAX_PAIRS = 30_000_000
+MAX_EVALS = 3_000_000_000
+_EVAL_BATCH = 8192  # pairs per jitted evaluation call (fixed shape: one compilation)
+_MASK_CHUNK = 1 << 19  # dense state x joint-move mask entries built at a time
+_BACKUP_CHUNK = 1 << 22  # pairs per backup chunk (bounds temporary memory)
+
+
+@dataclasses.dataclass(frozen=True)
+class OptimumResult:
+    """Exact optimum of one instance and one optimal joint trajectory (robot identities kept).
+
+    ``positions[t]`` holds each robot's local state before step ``t`` (route: position; graph:
+    node id) and ``positions[-1]`` the final one; ``moves[t]``, ``guards[t]`` and ``rewards[t]``
+    are step ``t``'s joint move, exact guards and unshaped reward (utility + goal bonus).
+    ``team_return`` is the (exactly rounded) sum of ``rewards``.
+    """
+
+    team_return: float
+    dp_value: float  # V_T(s_0) of the table (float32 rewards summed in float64)
+    positions: np.ndarray  # [steps + 1, n]
+    moves: np.ndarray  # [steps, n]
+    guards: np.ndarray  # int32[steps, n]
+    rewards: np.ndarray  # float32[steps]
+    terminated: bool  # the whole team arrived within the horizon
+    n_states: int  # joint states in the table (after symmetry reduction)
+    n_pairs: int  # (state, joint move) pairs evaluated
+    n_evals: int  # utility evaluations inside the exact guard enumeration
+    n_local: int  # per-robot local states
+    n_moves: int  # per-robot move candidates
+    symmetric: bool  # states were reduced by robot symmetry
+    backups: int  # backward-induction steps run before the table was stationary
+    table_bytes: int  # memory of the DP tables (rewards, successors, offsets, policy, states)
+    peak_rss_bytes: int  # peak resident memory of this process when done
+    wall_s: float
+    action_set: str
+
+    @property
+    def steps(self) -> int:
+        """Number of steps of the optimal trajectory."""
+        return int(self.rewards.shape[0])
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready summary (trajectory arrays as nested lists)."""
+        out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        for k in ("positions", "moves", "guards", "rewards"):
+            out[k] = np.asarray(out[k]).tolist()
+        out["steps"] = self.steps
+        return out
+
+
+# --------------------------------------------------------------------------------------------
+# per-task discretisation
+
+
+@dataclasses.dataclass(frozen=True)
+class _Space:
+    """One task's per-robot local states and moves, as the DP sees them.
+
+    ``move_cand[v, k]`` is move slot ``k`` of a robot in local state ``v`` and ``move_ok[v, k]``
+    whether it exists (slot 0 always does). ``make_state`` (int[n] local indices -> env state)
+    and ``local_index`` (env state -> int[n]) are JAX-traceable.
+    """
+
+    values: np.ndarray  # [P] per-robot local state values (for the trajectory)
+    move_cand: np.ndarray  # [P, D]
+    move_ok: np.ndarray  # bool[P, D]
+    make_state: Callable[[jax.Array], Any]
+    local_index: Callable[[Any], jax.Array]
+    action_set: str
+
+
+def _route_space(env) -> _Space:
+    p = env.params
+    if float(p.start_spread) != 0.0:
+        raise InvalidParamError(
+            "the exact optimum needs the all-at-0 start (start_spread = 0), "
+            f"got start_spread = {float(p.start_spread)}"
+        )
+    length = float(p.length)
+    vals = np.append(np.arange(math.ceil(length), dtype=np.float64), length)
+    n_vel = int(math.floor(float(p.v_max) + 1e-9)) + 1
+    last = len(vals) - 1
+    cand = np.broadcast_to(np.arange(n_vel, dtype=np.float32), (len(vals), n_vel)).copy()
+    ok = np.ones((len(vals), n_vel), bool)
+    ok[last, 1:] = False  # an arrived robot stays and guards at speed 0 whatever it is told
+    values = jnp.asarray(vals, jnp.float32)
+    s0 = env.reset(jax.random.PRNGKey(0))
+
+    def make_state(idx):
+        return s0.replace(pos=values[idx])
+
+    def local_index(state):
+        return jnp.where(state.pos >= length, last, jnp.round(state.pos)).astype(jnp.int32)
+
+    return _Space(vals, cand, ok, make_state, local_index, f"integer velocities 0..{n_vel - 1}")
+
+
+def _graph_space(env) -> _Space:
+    s0 = env.reset(jax.random.PRNGKey(0))
+    n_nodes = int(env.move_space.n)
+    # each node's valid moves from the task's own mask (robot 0 at that node)
+    masks = np.asarray(
+        jax.vmap(lambda v: env.move_mask(s0.replace(node=jnp.full_like(s0.node, v)))[0])(
+            jnp.arange(n_nodes)
+        )
+    )
+    opts = [
+        [v] + [int(u) for u in np.flatnonzero(masks[v]) if u != v]  # slot 0 = stay
+        for v in range(n_nodes)
+    ]
+    if not all(masks[v, v] for v in range(n_nodes)):
+        raise InvalidParamError("the exact optimum needs staying to be a valid move everywhere")
+    d = max(len(o) for o in opts)
+    cand = np.zeros((n_nodes, d), np.int32)
+    ok = np.zeros((n_nodes, d), bool)
+    for v, o in enumerate(opts):
+        cand[v, : len(o)] = o
+        ok[v, : len(o)] = True
+
+    def make_state(idx):
+        return s0.replace(node=idx.astype(s0.node.dtype))
+
+    def local_index(state):
+        return state.node.astype(jnp.int32)
+
+    return _Space(np.arange(n_nodes), cand, ok, make_state, local_index, "every valid move")
+
+
+def _space_for(env: Environment) -> _Space:
+    from bicl.envs.graph import GraphEnv
+    from bicl.envs.route import RouteEnv
+
+    if isinstance(env, RouteEnv):
+        return _route_space(env)
+    if isinstance(env, GraphEnv) and isinstance(env.move_space, DiscreteMoves):
+        return _graph_space(env)
+    raise InvalidParamError(
+        f"no exact optimum for {type(env).__name__}: it supports the route and graph tasks"
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# symmetry
+
+
+def is_symmetric(env: Environment, space: _Space | None = None, n_samples: int = 16) -> bool:
+    """Whether permuting robots (with their moves and guards) leaves the utility, the goal bonus,
+    the successor, the guard mask and arrival permuted alike, on random valid samples.
+
+    A numerical check (seeded, ``n_samples`` draws), not a proof; it catches tasks with
+    robot-specific parameters, which is what the DP's state reduction must not meet.
+    """
+    space = space or _space_for(env)
+    n = env.n_robots
+    if n == 1:
+        return True
+    rng = np.random.default_rng(0)
+
+    def outcome(idx, x, y):
+        s = space.make_state(idx)
+        nxt = env.transition(s, x)
+        scal = jnp.stack([env.utility(s, x, y), env.goal_bonus(s, nxt)])
+        return scal, space.local_index(nxt), env.guard_mask(s, x), env.arrived(s)
+
+    outcome = jax.jit(outcome)
+    for _ in range(n_samples):
+        idx = rng.integers(0, len(space.values), n)
+        slot = [rng.choice(np.flatnonzero(space.move_ok[v])) for v in idx]
+        x = jnp.asarray(space.move_cand[idx, slot])
+        idx = jnp.asarray(idx, jnp.int32)
+        mask = np.asarray(env.guard_mask(space.make_state(idx), x))
+        y = jnp.asarray([rng.choice(np.flatnonzero(m)) for m in mask], jnp.int32)
+        perm = rng.permutation(n)
+        a = [np.asarray(v) for v in outcome(idx, x, y)]
+        b = [np.asarray(v) for v in outcome(idx[perm], x[perm], y[perm])]
+        if not np.allclose(a[0], b[0], rtol=1e-5, atol=1e-5):
+            return False
+        if not all(np.array_equal(u[perm], w) for u, w in zip(a[1:], b[1:], strict=True)):
+            return False
+    return True
+
+
+# --------------------------------------------------------------------------------------------
+# the DP
+
+
+def count_states(p_local: int, n: int, symmetric: bool = True) -> int:
+    """Joint states over ``p_local`` per-robot states: multisets when symmetric, else tuples."""
+    return math.comb(p_local + n - 1, n) if symmetric else p_local**n
+
+
+def _enumerate_states(p_local: int, n: int, symmetric: bool) -> np.ndarray:
+    """int[S, n] joint local-state tuples, lexicographic (so their keys increase)."""
+    dtype = np.int16 if p_local < 2**15 else np.int32
+    if symmetric:
+        gen = itertools.combinations_with_replacement(range(p_local), n)
+    else:
+        gen = itertools.product(range(p_local), repeat=n)
+    return np.fromiter(itertools.chain.from_iterable(gen), dtype=dtype).reshape(-1, n)
+
+
+def _pair_counts(states: np.ndarray, n_ok: np.ndarray, symmetric: bool) -> np.ndarray:
+    """int64[S]: valid joint moves per state. A group of ``k`` robots sharing a local state with
+    ``c`` moves has ``C(c + k - 1, k)`` sorted slot tuples (``c^k`` unreduced)."""
+    c = n_ok[states].astype(np.int64)  # [S, n]
+    num = np.ones(len(states), np.int64)
+    den = np.ones(len(states), np.int64)
+    run = np.zeros(len(states), np.int64)
+    for i in range(states.shape[1]):
+        if symmetric and i > 0:
+            run = np.where(states[:, i] == states[:, i - 1], run + 1, 1)
+        else:
+            run = np.ones(len(states), np.int64)
+        num *= c[:, i] + run - 1
+        den *= run
+    return num // den
+
+
+def _valid_moves(space: _Space, states: np.ndarray, slots: np.ndarray, symmetric: bool):
+    """bool[B, A]: which joint slot tuples are kept for each state (same order as counted)."""
+    ok = np.ones((len(states), len(slots)), bool)
+    for i in range(states.shape[1]):
+        ok &= space.move_ok[states[:, i][:, None], slots[None, :, i]]
+    if symmetric:
+        for i in range(states.shape[1] - 1):
+            same = states[:, i] == states[:, i + 1]
+            ok &= ~same[:, None] | (slots[None, :, i] <= slots[None, :, i + 1])
+    return ok
+
+
+def exact_optimum(
+    env: Environment,
+    *,
+    symmetric: bool | None = None,
+    max_states: int = MAX_STATES,
+    max_pairs: int = MAX_PAIRS,
+    max_evals: int = MAX_EVALS,
+) -> OptimumResult:
+    """Exact best team return of ``env`` from its (deterministic) reset state, and a trajectory.
+
+    Args:
+        env: a route or graph environment (route needs ``start_spread = 0``).
+        symmetric: reduce joint states by robot symmetry; ``None`` does so when
+            :func:`is_symmetric` confirms it, ``True`` insists (``InvalidParamError`` if not),
+            ``False`` searches all ordered joint states.
+        max_states, max_pairs, max_evals: size limits on joint states, (state, joint move)
+            pairs and utility evaluations of the guard enumeration; beyond any of them
+            ``TooLargeError`` is raised before any work.
+
+    Returns:
+        :class:`OptimumResult`: ``team_return`` is the undiscounted, unshaped return (goal bonus
+        included) of the optimal trajectory, which replaying its moves and guards through
+        ``bicl.step`` reproduces.
+    """
+    t0 = time.perf_counter()
+    space = _space_for(env)
+    n, p_local, d = env.n_robots, len(space.values), space.move_cand.shape[1]
+    s0 = env.reset(jax.random.PRNGKey(0))
+    idx0 = np.asarray(space.local_index(s0))
+    if not np.array_equal(idx0, np.asarray(space.local_index(env.reset(jax.random.PRNGKey(1))))):
+        raise InvalidParamError("the exact optimum needs a deterministic reset state")
+
+    n_states = count_states(p_local, n, symmetric is not False)
+    if n_states > max_states:  # before enumerating anything
+        raise TooLargeError(
+            f"exact optimum of {n} robots over {p_local} local states is too large: "
+            f"{n_states:,} joint states (limit max_states={max_states:,})"
+        )
+    if symmetric is None:
+        symmetric = is_symmetric(env, space)
+    elif symmetric and not is_symmetric(env, space):
+        raise InvalidParamError(f"{type(env).__name__} is not symmetric in its robots")
+    n_states = count_states(p_local, n, symmetric)
+    if n_states > max_states:
+        raise TooLargeError(
+            f"exact optimum of {n} robots over {p_local} local states is too large: "
+            f"{n_states:,} joint states (limit max_states={max_states:,})"
+        )
+
+    states = _enumerate_states(p_local, n, symmetric)
+    radix = p_local ** np.arange(n - 1, -1, -1, dtype=np.int64)
+    keys = states.astype(np.int64) @ radix  # increasing: the enumeration is lexicographic
+    done = np.asarray(jax.jit(jax.vmap(lambda i: env.done(space.make_state(i))))(states))
+    counts = np.where(done, 1, _pair_counts(states, space.move_ok.sum(axis=1), symmetric))
+    n_pairs = int(counts[~done].sum())
+    combos = exact_combinations(env)
+    problems = []
+    if n_pairs > max_pairs:
+        problems.append(f"{n_pairs:,} state-move pairs (limit max_pairs={max_pairs:,})")
+    if n_pairs * combos > max_evals:
+        problems.append(
+            f"{n_pairs * combos:,} utility evaluations = pairs x {combos:,} guard combinations "
+            f"(limit max_evals={max_evals:,})"
+        )
+    if problems:
+        raise TooLargeError(
+            f"exact optimum of {n} robots over {p_local} local states ({n_states:,} joint "
+            f"states) is too large: " + "; ".join(problems)
+        )
+
+    offsets = np.zeros(n_states + 1, np.int64)
+    np.cumsum(counts, out=offsets[1:])
+    reward = np.zeros(offsets[-1], np.float32)
+    nxt = np.zeros(offsets[-1], np.int32)
+    slots = np.asarray(list(itertools.product(range(d), repeat=n)), np.int32).reshape(-1, n)
+
+    def pair(idx, x):
+        s = space.make_state(idx)
+        _, u = solve_guards(env, s, x, return_value=True)
+        s_next = env.transition(s, x)
+        nidx = space.local_index(s_next)
+        return u + env.goal_bonus(s, s_next), jnp.sort(nidx) if symmetric else nidx
+
+    pair_batch = jax.jit(jax.vmap(pair))
+    cols = np.arange(n)
+    rows_per_chunk = max(1, _MASK_CHUNK // len(slots))
+    for lo in range(0, n_states, rows_per_chunk):
+        st = states[lo : lo + rows_per_chunk].astype(np.int32)
+        dn = done[lo : lo + len(st)]
+        ok = _valid_moves(space, st, slots, symmetric) & ~dn[:, None]
+        if not np.array_equal(ok.sum(axis=1), np.where(dn, 0, counts[lo : lo + len(st)])):
+            raise AssertionError("closed-form pair counts disagree with the enumeration")
+        b, a = np.nonzero(ok)  # row-major: by state, then slot order, as offsets expect
+        where = offsets[lo + b] + (np.arange(len(b)) - np.searchsorted(b, b))
+        xs = space.move_cand[st[b[:, None], cols], slots[a]]
+        pidx = st[b]
+        for blo in range(0, len(b), _EVAL_BATCH):
+            take = min(_EVAL_BATCH, len(b) - blo)
+            sl = slice(blo, blo + take)
+            pad = _EVAL_BATCH - take
+            r, nidx = pair_batch(
+                jnp.asarray(np.concatenate([pidx[sl], np.repeat(pidx[:1], pad, 0)])),
+                jnp.asarray(np.concatenate([xs[sl], np.repeat(xs[:1], pad, 0)])),
+            )
+            reward[where[sl]] = np.asarray(r)[:take]
+            nxt[where[sl]] = np.searchsorted(keys, np.asarray(nidx)[:take].astype(np.int64) @ radix)
+        # a done state: one zero-reward self-loop, so V stays 0 without special cases
+        ds = lo + np.flatnonzero(dn)
+        nxt[offsets[ds]] = ds
+        reward[offsets[ds]] = 0.0
+
+    policy, v = _backward_induction(reward, nxt, offsets, counts, env.max_steps)
+    traj = _replay(env, space, s0, policy, slots, symmetric, keys, radix, offsets, nxt)
+    positions, moves, guards, rewards, terminated = traj
+    team_return = math.fsum(float(r) for r in rewards)
+    dp_value = float(v[int(np.searchsorted(keys, np.sort(idx0).astype(np.int64) @ radix))])
+    if abs(dp_value - team_return) > 1e-4 * max(1.0, abs(dp_value)):  # float32 rounding only
+        raise AssertionError(f"DP value {dp_value} disagrees with its replay {team_return}")
+    table_bytes = sum(a.nbytes for a in (reward, nxt, offsets, counts, states, keys, *policy))
+    return OptimumResult(
+        team_return=team_return,
+        dp_value=dp_value,
+        positions=positions,
+        moves=moves,
+        guards=guards,
+        rewards=rewards,
+        terminated=terminated,
+        n_states=n_states,
+        n_pairs=n_pairs,
+        n_evals=n_pairs * combos,
+        n_local=p_local,
+        n_moves=d,
+        symmetric=bool(symmetric),
+        backups=len(policy),
+        table_bytes=int(table_bytes),
+        peak_rss_bytes=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
+        wall_s=time.perf_counter() - t0,
+        action_set=space.action_set,
+    )
+
+
+def _backward_induction(reward, nxt, offsets, counts, horizon):
+    """``(policy, V)``: ``policy[h - 1][s]`` is the offset (within ``s``'s pairs) of the first
+    best move with ``h`` steps left, ``V`` the value table with ``horizon`` steps left. Stops once
+    the table is stationary (the last policy then holds for every longer horizon)."""
+    n_states = len(counts)
+    dtype = np.int16 if counts.max() < 2**15 else np.int32
+    # state chunks of about _BACKUP_CHUNK pairs each, aligned to state boundaries
+    cuts = np.searchsorted(offsets, np.arange(0, offsets[-1], _BACKUP_CHUNK), side="right") - 1
+    bounds = np.unique(np.concatenate([cuts, [n_states]]))
+    v_prev = np.zeros(n_states, np.float64)
+    policy: list[np.ndarray] = []
+    for _ in range(horizon):
+        v = np.empty(n_states, np.float64)
+        best = np.empty(n_states, dtype)
+        for slo, shi in zip(bounds[:-1], bounds[1:], strict=True):
+            plo, phi = offsets[slo], offsets[shi]
+            q = reward[plo:phi] + v_prev[nxt[plo:phi]]
+            starts = offsets[slo:shi] - plo
+            m = np.maximum.reduceat(q, starts)
+            hit = q == np.repeat(m, counts[slo:shi])
+            first = np.minimum.reduceat(np.where(hit, np.arange(len(q)), len(q)), starts)
+            v[slo:shi] = m
+            best[slo:shi] = first - starts
+        policy.append(best)
+        if np.array_equal(v, v_prev):
+            break
+        v_prev = v
+    return policy, v
+
+
+def _replay(env, space, s0, policy, slots, symmetric, keys, radix, offsets, nxt):
+    """Follow the optimal policy from ``s0`` through ``bicl.step`` (robot identities kept: the
+    sorted state's move ``k`` goes to the robot sorted ``k``-th), checking each successor
+    against the DP table; the rewards are the step's own, as any rollout would get them."""
+    n, horizon = env.n_robots, env.max_steps
+    guard_fn = jax.jit(lambda s, x: solve_guards(env, s, x))
+    state = s0
+    positions, moves, guards, rewards = [], [], [], []
+    terminated = bool(env.done(state))
+    for t in range(horizon):
+        if terminated:
+            break
+        idx = np.asarray(space.local_index(state))
+        order = np.argsort(idx, kind="stable") if symmetric else np.arange(n)
+        sidx = idx[order]
+        sid = int(np.searchsorted(keys, sidx.astype(np.int64) @ radix))
+        k = int(policy[min(horizon - t, len(policy)) - 1][sid])
+        a = np.flatnonzero(_valid_moves(space, sidx[None], slots, symmetric)[0])[k]
+        x = np.empty(n, space.move_cand.dtype)
+        x[order] = space.move_cand[sidx, slots[a]]
+        x = jnp.asarray(x)
+        y = guard_fn(state, x)
+        out = step(env, state, x, y)
+        s_next = out.next_state
+        nidx = np.asarray(space.local_index(s_next))
+        nkey = (np.sort(nidx) if symmetric else nidx).astype(np.int64) @ radix
+        if int(np.searchsorted(keys, nkey)) != int(nxt[offsets[sid] + k]):
+            raise AssertionError("DP successor disagrees with the environment")
+        positions.append(space.values[idx])
+        moves.append(np.asarray(x))
+        guards.append(np.asarray(y))
+        rewards.append(np.float32(out.reward))
+        state = s_next
+        terminated = bool(env.done(state))
+    positions.append(space.values[np.asarray(space.local_index(state))])
+    return (
+        np.stack(positions),
+        np.stack(moves) if moves else np.zeros((0, n), space.move_cand.dtype),
+        np.stack(guards).astype(np.int32) if guards else np.zeros((0, n), np.int32),
+        np.asarray(rewards, np.float32),
+        terminated,
+    )

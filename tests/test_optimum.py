@@ -1,0 +1,266 @@
+"""Exact optimum: against an independent exhaustive search, symmetry reduction, replay, limits."""
+
+from __future__ import annotations
+
+import functools
+import itertools
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import bicl
+from bicl.envs.graph import make_graph
+from bicl.envs.route import RouteEnv, make_route
+from bicl.optimum import count_states, exact_optimum, is_symmetric
+
+# ----------------------------------------------------------------------------------------------
+# independent reference: memoised exhaustive search over *ordered* joint states, every move of
+# the action set (arrived robots included) and every feasible joint guard of all Y^n
+
+
+def brute_force(env, moves_of) -> float:
+    """Best undiscounted return from reset; ``moves_of(state) -> per-robot lists of moves``."""
+    n, n_guards = env.n_robots, env.n_guards
+    all_y = jnp.asarray(list(itertools.product(range(n_guards), repeat=n)), jnp.int32)
+    rows = jnp.arange(n)[None, :]
+
+    def outcome(s, x):  # best reward over every feasible joint guard, and the successor
+        feasible = jnp.all(env.guard_mask(s, x)[rows, all_y], axis=1)
+        u = jax.vmap(lambda y: env.utility(s, x, y))(all_y)
+        nxt = env.transition(s, x)
+        return jnp.max(jnp.where(feasible, u, -jnp.inf)) + env.goal_bonus(s, nxt), nxt
+
+    outcomes = jax.jit(jax.vmap(outcome, in_axes=(None, 0)))
+    done = jax.jit(env.done)
+    s0 = env.reset(jax.random.PRNGKey(0))
+
+    @functools.cache
+    def expand(skey):  # every joint move of one state at once
+        s = _unkey(s0, skey)
+        xs = list(itertools.product(*moves_of(s)))
+        r, nxt = outcomes(s, jnp.asarray(xs))
+        leaves = [np.asarray(v) for v in jax.tree.leaves(nxt)]
+        keys = [tuple(tuple(v[k].reshape(-1).tolist()) for v in leaves) for k in range(len(xs))]
+        return np.asarray(r, np.float64), keys
+
+    @functools.cache
+    def value(skey, left):
+        if left == 0 or bool(done(_unkey(s0, skey))):
+            return 0.0
+        r, keys = expand(skey)
+        return max(float(ri) + value(k, left - 1) for ri, k in zip(r, keys, strict=True))
+
+    return value(_key(s0), env.max_steps)
+
+
+def _key(state):
+    return tuple(tuple(np.asarray(v).reshape(-1).tolist()) for v in jax.tree.leaves(state))
+
+
+def _unkey(template, key):
+    leaves, tree = jax.tree.flatten(template)
+    return jax.tree.unflatten(
+        tree,
+        [
+            jnp.asarray(np.asarray(k, dtype=leaf.dtype).reshape(leaf.shape))
+            for leaf, k in zip(leaves, key, strict=True)
+        ],
+    )
+
+
+def route_moves(env):
+    vels = [float(v) for v in range(int(env.params.v_max) + 1)]
+    return lambda s: [vels] * env.n_robots
+
+
+def graph_moves(env):
+    mask_fn = jax.jit(env.move_mask)
+    return lambda s: [list(np.flatnonzero(row)) for row in np.asarray(mask_fn(s))]
+
+
+def replay(env, result):
+    """Roll the optimal moves and guards through ``bicl.step``; return rewards and final state."""
+    s = env.reset(jax.random.PRNGKey(0))
+    rewards, positions = [], [np.asarray(_local(s))]
+    for x, y in zip(result.moves, result.guards, strict=True):
+        out = bicl.step(env, s, jnp.asarray(x), jnp.asarray(y))
+        rewards.append(np.float32(out.reward))
+        s = out.next_state
+        positions.append(np.asarray(_local(s)))
+    return np.asarray(rewards, np.float32), np.stack(positions), s
+
+
+def _local(s):
+    return s.pos if hasattr(s, "pos") else s.node
+
+
+# ----------------------------------------------------------------------------------------------
+# tiny instances
+
+TINY_ROUTE = dict(
+    n_robots=2,
+    length=6.0,
+    v_max=2.0,
+    zones=[[1.0, 2.0, 4.0, 2.0], [3.0, 4.0, 5.0, 1.0]],
+    max_steps=6,
+    goal_bonus=10.0,
+)
+
+
+def tiny_graph(**kw):
+    # 5 nodes: two routes from 0 to 4, a cheap risky one (0-1-4) and a guardable detour
+    spec = dict(
+        n_nodes=5,
+        edges=[[0, 1], [1, 4], [0, 2], [2, 3], [3, 4], [1, 2]],
+        edge_cost=[2, 6, 1, 2, 3, 1],
+        guardable=[[1, 1], [2, 1], [4, 1], [3, 4], [2, 0], [1, 2]],
+        start=0,
+        goal=4,
+        n_robots=2,
+        alpha_star=0.3,
+        max_steps=6,
+    )
+    return make_graph(**{**spec, **kw})
+
+
+def test_route_equals_brute_force():
+    env = make_route(**TINY_ROUTE)
+    res = exact_optimum(env)
+    assert res.team_return == pytest.approx(brute_force(env, route_moves(env)), abs=1e-4)
+    assert res.terminated  # crossing pays here: a real trajectory, not "stay put"
+
+
+@settings(max_examples=3, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    a=st.integers(0, 3),
+    w=st.integers(1, 3),
+    peak=st.integers(1, 4),
+    bonus=st.sampled_from([0.0, 10.0]),
+    beta=st.sampled_from([0.3, 0.8]),
+)
+def test_route_random_layouts_equal_brute_force(a, w, peak, bonus, beta):
+    zones = [[a, a + w / 2, a + w, peak], [a + 1, a + 2, min(a + 1 + w, 6), peak]]
+    env = make_route(**{**TINY_ROUTE, "zones": zones, "goal_bonus": bonus, "beta": beta})
+    res = exact_optimum(env)
+    assert res.team_return == pytest.approx(brute_force(env, route_moves(env)), abs=1e-4)
+
+
+def test_graph_equals_brute_force():
+    env = tiny_graph()
+    res = exact_optimum(env)
+    assert res.team_return == pytest.approx(brute_force(env, graph_moves(env)), abs=1e-4)
+    env3 = tiny_graph(n_robots=3, max_steps=4)
+    res3 = exact_optimum(env3)
+    assert res3.team_return == pytest.approx(brute_force(env3, graph_moves(env3)), abs=1e-4)
+
+
+def test_frozen_graph_equals_brute_force():
+    env = bicl.make("graph/sparse_3_5/0")
+    res = exact_optimum(env)
+    assert res.team_return == pytest.approx(brute_force(env, graph_moves(env)), abs=1e-4)
+
+
+# ----------------------------------------------------------------------------------------------
+# symmetry
+
+
+def test_symmetry_reduction_equals_unreduced_search():
+    env = make_route(
+        n_robots=3, length=8.0, v_max=2.0, max_steps=9,
+        zones=[[1.0, 3.0, 5.0, 2.0], [4.0, 5.0, 7.0, 2.0]],
+    )  # fmt: skip
+    sym, full = exact_optimum(env, symmetric=True), exact_optimum(env, symmetric=False)
+    assert sym.symmetric and not full.symmetric
+    assert sym.n_states == count_states(9, 3) == math.comb(11, 3) < full.n_states == 9**3
+    assert sym.team_return == pytest.approx(full.team_return, abs=1e-4)
+    g = tiny_graph(n_robots=3, max_steps=5)
+    assert exact_optimum(g, symmetric=True).team_return == pytest.approx(
+        exact_optimum(g, symmetric=False).team_return, abs=1e-4
+    )
+
+
+class _Skewed(RouteEnv):
+    """Robot 0 is penalised for its position: robots are no longer interchangeable."""
+
+    def utility(self, state, x, y):
+        return super().utility(state, x, y) - 0.5 * state.pos[0]
+
+
+def test_asymmetric_task_is_detected_and_searched_unreduced():
+    base = make_route(**TINY_ROUTE)
+    env = _Skewed(params=base.params)
+    assert is_symmetric(base) and not is_symmetric(env)
+    with pytest.raises(bicl.InvalidParamError, match="not symmetric"):
+        exact_optimum(env, symmetric=True)
+    res = exact_optimum(env)  # falls back to ordered joint states
+    assert not res.symmetric
+    assert res.team_return == pytest.approx(brute_force(env, route_moves(env)), abs=1e-4)
+
+
+# ----------------------------------------------------------------------------------------------
+# replay, lower bounds, limits
+
+
+@pytest.mark.parametrize("name", ["route/N3_M3", "graph/dense_3_10/0"])
+def test_optimal_trajectory_replays_to_team_return(name):
+    env = bicl.make(name)
+    res = exact_optimum(env)
+    rewards, positions, final = replay(env, res)
+    np.testing.assert_array_equal(rewards, res.rewards)
+    assert math.fsum(float(r) for r in rewards) == res.team_return
+    assert res.team_return == pytest.approx(res.dp_value, abs=1e-4)  # the table agrees
+    np.testing.assert_array_equal(positions, res.positions)
+    assert bool(env.done(final)) == res.terminated
+    if not res.terminated:
+        assert res.steps == env.max_steps
+    # every guard is feasible and exact for its step
+    s = env.reset(jax.random.PRNGKey(0))
+    for x, y in zip(res.moves, res.guards, strict=True):
+        x = jnp.asarray(x)
+        mask = np.asarray(env.guard_mask(s, x))
+        assert mask[np.arange(env.n_robots), y].all()
+        s = env.transition(s, x)
+
+
+def test_route_optimum_beats_constant_integer_speeds():
+    env = bicl.make("route/N3_M3")
+    res = exact_optimum(env)
+    for v in range(1, int(env.params.v_max) + 1):
+        s, total = env.reset(jax.random.PRNGKey(0)), 0.0
+        for _ in range(env.max_steps):
+            x = jnp.full((env.n_robots,), float(v))
+            out = bicl.step(env, s, x, bicl.solve_guards(env, s, x))
+            total, s = total + float(out.reward), out.next_state
+            if bool(out.terminated):
+                break
+        assert res.team_return >= total - 1e-4
+    stay = -env.params.delta * env.max_steps
+    assert res.team_return > stay  # the presets make crossing worth it
+
+
+def test_too_large_raises_naming_the_size():
+    with pytest.raises(bicl.TooLargeError, match="joint states"):
+        exact_optimum(bicl.make("route/N10_M4"))
+    with pytest.raises(bicl.TooLargeError, match="state-move pairs"):
+        exact_optimum(bicl.make("route/N5_M4"))
+    with pytest.raises(bicl.TooLargeError, match="max_pairs=1,000"):
+        exact_optimum(bicl.make("route/N3_M3"), max_pairs=1000)
+    assert issubclass(bicl.TooLargeError, ValueError)
+
+
+def test_random_start_is_rejected():
+    with pytest.raises(bicl.InvalidParamError, match="start_spread"):
+        exact_optimum(bicl.make("route/N3_M3", start_spread=2.0))
+
+
+def test_non_integer_length_and_speed():
+    # lattice {0..6, 6.5}, velocities {0, 1}: still exact against the brute force
+    env = make_route(**{**TINY_ROUTE, "length": 6.5, "v_max": 1.5, "max_steps": 8})
+    res = exact_optimum(env)
+    assert res.n_local == 8 and res.n_moves == 2
+    assert res.team_return == pytest.approx(brute_force(env, route_moves(env)), abs=1e-4)
