@@ -1,0 +1,1 @@
+"""Adapters from bicl environments to other ecosystems (PettingZoo)."""
