@@ -3,11 +3,9 @@ through frozen graphs; generator, JSON format, validation and the exact guard so
 
 from __future__ import annotations
 
-import heapq
 import itertools
 import json
 import math
-from collections import deque
 from pathlib import Path
 
 import jax
@@ -15,6 +13,7 @@ import jax.numpy as jnp
 import networkx as nx
 import numpy as np
 import pytest
+from graph_reference import RefGraph  # tests/ is on sys.path
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -23,7 +22,6 @@ from bicl.envs import graph_gen
 from bicl.envs.graph import (
     CONFIGS,
     DENSITIES,
-    GRAPH_DEFAULTS,
     GraphEnv,
     GraphFormatError,
     GraphState,
@@ -41,116 +39,6 @@ SETTINGS = settings(max_examples=12, deadline=None, suppress_health_check=[Healt
 # a few graphs of every density and size (frozen graphs of one configuration share shapes, so
 # jitted functions compile once per configuration and guard bound)
 WALK_GRAPHS = [f"{d}_{r}_{v}/{i}" for d in DENSITIES for r, v in CONFIGS for i in (0, 7)]
-
-
-# --------------------------------------------------------------------------------------------
-# the independent reference: plain Python over the JSON description, no JAX, no env arrays
-
-
-class RefGraph:
-    """The task of SPEC §2b written as loops over lists and dicts."""
-
-    def __init__(self, spec: dict, **over):
-        cfg = {**GRAPH_DEFAULTS, **{k: v for k, v in spec.items() if k != "meta"}, **over}
-        self.n = cfg["n_robots"]
-        self.V = cfg["n_nodes"]
-        self.edges = [tuple(e) for e in cfg["edges"]]
-        self.E = len(self.edges)
-        self.cost = [float(c) for c in cfg["edge_cost"]]
-        self.start, self.goal = cfg["start"], cfg["goal"]
-        self.alpha, self.delta = cfg["alpha_star"], cfg["delta"]
-        self.bonus, self.hops = cfg["goal_bonus"], float(cfg["sensing_hops"])
-        self.coef = cfg["shaping_coef"]
-        self.max_steps = cfg["max_steps"] or 3 * self.V
-        self.nbr = {v: set() for v in range(self.V)}
-        self.eid = {}
-        for e, (u, v) in enumerate(self.edges):
-            self.nbr[u].add(v)
-            self.nbr[v].add(u)
-            self.eid[frozenset((u, v))] = e
-        self.guards = {v: set() for v in range(self.V)}
-        for v, e in cfg["guardable"]:
-            self.guards[v].add(e)
-        self.dist = self._dijkstra(self.goal)
-
-    def _dijkstra(self, src):
-        dist = [math.inf] * self.V
-        dist[src] = 0.0
-        heap = [(0.0, src)]
-        while heap:
-            d, u = heapq.heappop(heap)
-            if d > dist[u]:
-                continue
-            for v in self.nbr[u]:
-                nd = d + self.cost[self.eid[frozenset((u, v))]]
-                if nd < dist[v]:
-                    dist[v] = nd
-                    heapq.heappush(heap, (nd, v))
-        return dist
-
-    def hop(self, a, b):
-        seen, queue = {a: 0}, deque([a])
-        while queue:
-            u = queue.popleft()
-            for v in self.nbr[u]:
-                if v not in seen:
-                    seen[v] = seen[u] + 1
-                    queue.append(v)
-        return seen.get(b, math.inf)
-
-    def valid_moves(self, node):
-        return {node} if node == self.goal else self.nbr[node] | {node}
-
-    def new_node(self, node, x):
-        return x if x in self.valid_moves(node) else node  # invalid move = stay
-
-    def feasible(self, new, y):
-        return y == 0 or (1 <= y <= self.E and (y - 1) in self.guards[new])
-
-    def utility(self, nodes, xs, ys):
-        new = [self.new_node(s, x) for s, x in zip(nodes, xs, strict=True)]
-        total = 0.0
-        for i in range(self.n):
-            if nodes[i] == self.goal or new[i] == nodes[i]:
-                continue
-            e = self.eid[frozenset((nodes[i], new[i]))]
-            factor = 1.0
-            for k in range(self.n):
-                if k != i and self.feasible(new[k], ys[k]) and ys[k] == e + 1:
-                    factor *= self.alpha
-            total += factor * self.cost[e]
-        pending = any(s != self.goal for s in nodes)
-        return -total - (self.delta if pending else 0.0)
-
-    def neighbours(self, nodes):
-        return [
-            [i != j and self.hop(nodes[i], nodes[j]) <= self.hops for j in range(self.n)]
-            for i in range(self.n)
-        ]
-
-    def observe(self, nodes):
-        nb = self.neighbours(nodes)
-        out = []
-        for i in range(self.n):
-            row = [1.0 if v == nodes[i] else 0.0 for v in range(self.V)]
-            for j in range(self.n):
-                row += [1.0 if nb[i][j] and v == nodes[j] else 0.0 for v in range(self.V)]
-            row += [1.0 if b else 0.0 for b in nb[i]]
-            out.append(row)
-        return out
-
-    def toward(self, node):
-        """A neighbour on a cheapest path to the goal (the node itself at the goal)."""
-        if node == self.goal:
-            return node
-        return min(
-            v
-            for v in self.nbr[node]
-            if self.cost[self.eid[frozenset((node, v))]] + self.dist[v] == self.dist[node]
-        )
-
-    def potential(self, nodes):
-        return -self.coef * sum(self.dist[s] for s in nodes)
 
 
 def spec_of(name: str) -> dict:
