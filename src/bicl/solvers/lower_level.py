@@ -7,6 +7,16 @@ solved by enumeration over *feasible* joint guards only. A robot has at most
 deepest zone overlap), so we enumerate ``K^n`` compacted combinations instead of all ``Y^n``,
 and evaluate the task's own ``utility`` on each, which keeps the solver task-agnostic.
 Ties go to the earliest combination in enumeration order, in which "no guard" comes first.
+
+For large teams, ``method="approx"`` replaces the enumeration by coordinate ascent (one robot
+at a time takes its best feasible option given the others, until a whole sweep changes nothing
+or ``sweeps`` sweeps are done), run from two starts at once and the better result kept:
+"no guard" for everyone, and eta's choice (its most probable *feasible* guard per robot) when
+``eta_probs`` is given, else the greedy assignment (each robot's best option with everyone else
+unguarded). It evaluates ``2 * sweeps * n * K`` utilities instead of ``K^n``, never returns an
+infeasible guard, never does worse than its starts, and is exact whenever the objective
+separates over robots (e.g. each zone holds at most one robot). ``method="auto"`` enumerates
+while ``K^n <= AUTO_MAX_COMBOS`` and approximates beyond.
 """
 
 from __future__ import annotations
@@ -20,10 +30,15 @@ import numpy as np
 
 from bicl.alignment import alignment_penalty
 from bicl.envs.protocol import Environment
-from bicl.errors import TooLargeError
+from bicl.errors import InvalidParamError, TooLargeError
 
 #: Largest number of joint combinations the exact solver enumerates per state.
 MAX_EXACT_COMBOS = 1 << 18
+#: ``method="auto"`` enumerates exactly up to this many joint combinations per state.
+AUTO_MAX_COMBOS = 4096
+#: Most coordinate-ascent sweeps of ``method="approx"`` (it stops earlier at a fixed point).
+APPROX_SWEEPS = 4
+METHODS = ("exact", "approx", "auto")
 
 
 @functools.cache
@@ -45,8 +60,10 @@ def solve_guards(
     eta_probs: jax.Array | None = None,
     c: float | jax.Array = 0.0,
     return_value: bool = False,
+    method: str = "exact",
+    sweeps: int = APPROX_SWEEPS,
 ):
-    """Exact guard argmax for one state; vmap it for batches.
+    """Guard argmax for one state (exact by default); vmap it for batches.
 
     Args:
         env: any environment implementing the protocol.
@@ -55,10 +72,19 @@ def solve_guards(
         eta_probs: float[n, Y] imitation-policy probabilities; ``None`` means no penalty.
         c: the current penalty coefficient ``c_k`` (may be traced).
         return_value: also return the maximised objective.
+        method: ``"exact"`` (enumeration), ``"approx"`` (coordinate ascent, see the module
+            docstring) or ``"auto"`` (exact while ``K^n <= AUTO_MAX_COMBOS``).
+        sweeps: most coordinate-ascent sweeps of ``"approx"``.
 
     Returns:
         ``y*`` as int32[n], or ``(y*, value)`` when ``return_value``.
     """
+    if method == "auto":
+        method = "exact" if exact_combinations(env) <= AUTO_MAX_COMBOS else "approx"
+    if method == "approx":
+        return _solve_approx(env, state, x, eta_probs, c, return_value, sweeps)
+    if method != "exact":
+        raise InvalidParamError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
     n, n_opt = env.n_robots, env.n_guards
     k = min(env.guard_options_bound, n_opt)
     if k**n > MAX_EXACT_COMBOS:
@@ -89,3 +115,56 @@ def solve_guards(
 @functools.cache
 def _combinations_onehot(k: int, n: int) -> np.ndarray:
     return np.eye(k, dtype=np.float32)[_combinations(k, n)]
+
+
+def _solve_approx(env, state, x, eta_probs, c, return_value, sweeps):
+    """Coordinate ascent over compacted feasible options from two starts (module docstring)."""
+    n, n_opt = env.n_robots, env.n_guards
+    k = min(env.guard_options_bound, n_opt)
+    if sweeps < 1:
+        raise InvalidParamError(f"sweeps must be >= 1, got {sweeps}")
+    mask = env.guard_mask(state, x)
+    slots = jnp.argsort(~mask, axis=1, stable=True)[:, :k].astype(jnp.int32)  # [n, k]
+    slot_ok = jnp.take_along_axis(mask, slots, axis=1)  # [n, k]; slot 0 = none, always ok
+    rows = jnp.arange(n)
+    opts = jnp.arange(k)
+    if eta_probs is not None:
+        slot_cost = jnp.where(slot_ok, c * alignment_penalty(eta_probs[:, None, :], slots), 0.0)
+    else:
+        slot_cost = jnp.zeros(slots.shape, jnp.float32)
+
+    def objective(z):  # z: int[n] slot of each robot
+        return env.utility(state, x, slots[rows, z]) - jnp.sum(slot_cost[rows, z])
+
+    none = jnp.zeros((n,), jnp.int32)
+    if eta_probs is not None:  # eta's most probable feasible guard
+        p = jnp.where(slot_ok, jnp.take_along_axis(eta_probs, slots, axis=1), -jnp.inf)
+        second = jnp.argmax(p, axis=1).astype(jnp.int32)
+    else:  # greedy assignment: each robot's best option with everyone else unguarded
+        solo = jax.vmap(lambda i: jax.vmap(lambda j: objective(none.at[i].set(j)))(opts))(rows)
+        second = jnp.argmax(jnp.where(slot_ok, solo, -jnp.inf), axis=1).astype(jnp.int32)
+
+    def ascend(z0):
+        # carry: (revisions done, revisions since the last change, slots, objective)
+        def revise(carry):
+            t, idle, z, val = carry
+            i = t % n
+            vals = jax.vmap(lambda j: objective(z.at[i].set(j)))(opts)
+            vals = jnp.where(slot_ok[i], vals, -jnp.inf)
+            j = jnp.argmax(vals).astype(jnp.int32)
+            better = vals[j] > vals[z[i]]  # strict: no cycling between equal options
+            z = jnp.where(better, z.at[i].set(j), z)
+            return t + 1, jnp.where(better, 0, idle + 1), z, jnp.where(better, vals[j], val)
+
+        def going(carry):
+            t, idle, _, _ = carry
+            return (idle < n) & (t < sweeps * n)
+
+        init = (jnp.int32(0), jnp.int32(0), z0, objective(z0))
+        _, _, z, val = jax.lax.while_loop(going, revise, init)
+        return z, val
+
+    zs, vals = jax.vmap(ascend)(jnp.stack([none, second]))
+    best = jnp.argmax(vals)  # ties: the no-guard start
+    y_star = slots[rows, zs[best]]
+    return (y_star, vals[best]) if return_value else y_star
