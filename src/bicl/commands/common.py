@@ -1,0 +1,53 @@
+"""Helpers shared by sub-commands: ``--set key=value`` overrides and building the environment."""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+from bicl.envs.protocol import Environment
+from bicl.errors import BiclError
+
+
+def parse_overrides(items: list[str] | None) -> dict[str, Any]:
+    """Parse ``["key=value", ...]`` into a dict; values are JSON when they parse, else strings.
+
+    ``v_max=2`` gives ``2``, ``zones=[[1,2,3,4]]`` a nested list, ``name=abc`` the string
+    ``"abc"``. A missing ``=``, an empty or non-identifier key, or a repeated key is a
+    ``BiclError``.
+    """
+    out: dict[str, Any] = {}
+    for item in items or []:
+        key, sep, raw = item.partition("=")
+        key = key.strip()
+        if not sep:
+            raise BiclError(f"--set expects key=value, got {item!r}")
+        if not key.isidentifier():
+            raise BiclError(f"--set key must be a parameter name, got {key!r} in {item!r}")
+        if key in out:
+            raise BiclError(f"--set {key} given twice")
+        try:
+            value = json.loads(raw)
+        except json.JSONDecodeError:
+            value = raw
+        out[key] = value
+    return out
+
+
+def make_env_from_args(name: str, sets: list[str] | None) -> Environment:
+    """``bicl.make(name, **parse_overrides(sets))``; every input error is a ``BiclError``."""
+    from bicl.envs.registry import make
+
+    return make(name, **parse_overrides(sets))
+
+
+def add_set_argument(parser) -> None:
+    """Add the repeatable ``--set KEY=VALUE`` option (stored in ``args.sets``) to ``parser``."""
+    parser.add_argument(
+        "--set",
+        dest="sets",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override an environment parameter (value parsed as JSON when possible); repeatable",
+    )

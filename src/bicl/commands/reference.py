@@ -1,0 +1,58 @@
+"""``bicl reference ENV``: returns of the naive and the random reference teams."""
+
+from __future__ import annotations
+
+import json
+
+from bicl.commands.common import add_set_argument, make_env_from_args
+
+
+def add_parser(subparsers) -> None:
+    """Register ``bicl reference``."""
+    p = subparsers.add_parser(
+        "reference",
+        help="returns of the naive (greedy-guard) and uniformly random reference teams",
+        description=(
+            "Mean undiscounted, unshaped episode return (goal bonus included) of the naive team "
+            "(best variant of env.naive_moves with greedy guards) and of a uniformly random team."
+        ),
+    )
+    p.add_argument("env", help="environment name, e.g. route/N4_M4")
+    add_set_argument(p)
+    p.add_argument("--seed", type=int, default=0, help="PRNG seed (default 0)")
+    p.add_argument("--episodes", type=int, default=30, help="episodes per team (default 30)")
+    p.add_argument("--json", action="store_true", help="print one JSON line instead of a table")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    """Compute and print the reference returns."""
+    from bicl.errors import BiclError
+
+    if args.episodes < 1:
+        raise BiclError(f"--episodes must be >= 1, got {args.episodes}")
+    env = make_env_from_args(args.env, args.sets)
+
+    import jax
+
+    from bicl.reference import reference
+
+    result = {"env": args.env, **reference(env, jax.random.PRNGKey(args.seed), args.episodes)}
+    if args.json:
+        print(json.dumps(result))
+        return 0
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(
+        title=f"reference teams on {args.env} ({args.episodes} episodes, seed {args.seed})"
+    )
+    table.add_column("team")
+    table.add_column("return", justify="right")
+    table.add_column("note")
+    table.add_row(
+        "naive", f"{result['naive']:.2f}", f"best variant: option {result['naive_option']}"
+    )
+    table.add_row("random", f"{result['random']:.2f}", "uniform moves, uniform feasible guards")
+    Console().print(table)
+    return 0
