@@ -1,0 +1,1 @@
+"""Benchmarks behind ``bicl bench``."""

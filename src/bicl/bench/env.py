@@ -1,0 +1,245 @@
+"""Environment throughput: the batched, jitted protocol env vs a plain Python/NumPy Gymnasium env.
+
+The JAX side goes through the protocol only (``bicl.step``, ``observe``, ``reset``): a
+``lax.scan`` of steps with uniformly random moves and guards, vmapped over a batch of
+environments, auto-resetting finished episodes. The reference side is what a Gymnasium user would
+write for the route task: one environment object, Python loops over robots and adversaries,
+stepped in a Python loop with ``reset()`` when an episode ends. Both compute the reward, the next
+state and every robot's local observation on each step, and sample actions the same way
+(velocity uniform in ``[-v_max, v_max]``, guard uniform over all ``m + 1`` options; infeasible
+guards count as no guard on both sides).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import gymnasium as gym
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from bicl.envs.protocol import ContinuousMoves, Environment, episode_over, step
+from bicl.envs.route import RouteEnv
+from bicl.errors import BiclError
+
+
+class NumpyRouteEnv(gym.Env):
+    """Reference route task (SPEC §2a) in plain Python, one environment, loops over robots/zones.
+
+    Same semantics as :class:`bicl.envs.route.RouteEnv`: risk at the position before the move,
+    arrived robots stay, accrue nothing and guard at speed 0, ``delta`` while anyone is on the
+    way, the goal bonus once. The action is ``(velocities[n], guards[n])``.
+    """
+
+    def __init__(self, env: RouteEnv, seed: int = 0):
+        p = env.params
+        self.n = p.n_robots
+        self.length = float(p.length)
+        self.v_max = float(p.v_max)
+        self.beta = float(p.beta)
+        self.delta = float(p.delta)
+        self.bonus = float(p.goal_bonus)
+        self.spread = float(p.start_spread)
+        self.radius = float(p.sensing_radius)
+        self.graph = None if p.comm_graph is None else np.asarray(p.comm_graph).tolist()
+        self.max_steps = p.max_steps
+        self.zones = [tuple(float(v) for v in z) for z in np.asarray(p.zones)]
+        m = len(self.zones)
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (self.n, 2 + 2 * self.n))
+        self.action_space = gym.spaces.Tuple(
+            (
+                gym.spaces.Box(-self.v_max, self.v_max, (self.n,)),
+                gym.spaces.MultiDiscrete([m + 1] * self.n),
+            )
+        )
+        self.rng = np.random.default_rng(seed)
+        self.pos = [0.0] * self.n
+        self.t = 0
+
+    @staticmethod
+    def risk(s: float, zone: tuple[float, float, float, float]) -> float:
+        """Triangular risk of one zone at position ``s``."""
+        a, d, b, peak = zone
+        if s < a or s > b:
+            return 0.0
+        if s <= d:
+            return peak if d <= a else peak * (s - a) / (d - a)
+        return peak if b <= d else peak * (b - s) / (b - d)
+
+    def reset(self, *, seed=None, options=None):
+        if seed is not None:
+            self.rng = np.random.default_rng(seed)
+        self.pos = [min(self.rng.uniform() * self.spread, self.length) for _ in range(self.n)]
+        self.t = 0
+        return self._observe(), {}
+
+    def _observe(self) -> list[list[float]]:
+        obs = []
+        for i in range(self.n):
+            row = [self.pos[i] / self.length, 1.0 if self.pos[i] >= self.length else 0.0]
+            seen, mask = [], []
+            for j in range(self.n):
+                if self.graph is not None:
+                    sees = i != j and bool(self.graph[i][j])
+                else:
+                    sees = i != j and abs(self.pos[i] - self.pos[j]) <= self.radius
+                seen.append(self.pos[j] / self.length if sees else 0.0)
+                mask.append(1.0 if sees else 0.0)
+            obs.append(row + seen + mask)
+        return obs
+
+    def step(self, action):
+        velocities, guards = action
+        arrived = [s >= self.length for s in self.pos]
+        cost = 0.0
+        for j, zone in enumerate(self.zones):
+            a, _, b, _ = zone
+            discount = 1.0
+            for k in range(self.n):
+                if guards[k] == j + 1 and a <= self.pos[k] <= b:
+                    speed = 0.0 if arrived[k] else min(abs(velocities[k]), self.v_max)
+                    discount *= 1.0 - self.beta * (self.v_max - speed) / self.v_max
+            for i in range(self.n):
+                if not arrived[i]:
+                    cost += discount * self.risk(self.pos[i], zone)
+        reward = -cost - (0.0 if all(arrived) else self.delta)
+        for i in range(self.n):
+            if not arrived[i]:
+                v = max(-self.v_max, min(self.v_max, velocities[i]))
+                self.pos[i] = max(0.0, min(self.length, self.pos[i] + v))
+        self.t += 1
+        terminated = all(s >= self.length for s in self.pos)
+        if terminated and not all(arrived):
+            reward += self.bonus
+        truncated = self.t >= self.max_steps and not terminated
+        return self._observe(), reward, terminated, truncated, {}
+
+
+def _reference_loop(ref: NumpyRouteEnv, rng: np.random.Generator, min_time: float) -> float:
+    """Step ``ref`` with random actions for at least ``min_time`` seconds; return steps/s."""
+    n, y = ref.n, len(ref.zones) + 1
+    steps, start = 0, time.perf_counter()
+    while True:
+        for _ in range(100):
+            v = rng.uniform(-ref.v_max, ref.v_max, n).tolist()
+            g = rng.integers(0, y, n).tolist()
+            _, _, terminated, truncated, _ = ref.step((v, g))
+            if terminated or truncated:
+                ref.reset()
+        steps += 100
+        elapsed = time.perf_counter() - start
+        if elapsed >= min_time:
+            return steps / elapsed
+
+
+def _fast_path(env: Environment) -> bool:
+    return isinstance(env.move_space, ContinuousMoves) and env.n_guards <= 256
+
+
+def _random_inputs(env: Environment, key: jax.Array, steps: int, batch: int) -> jax.Array:
+    """Per-step randomness for the whole run, drawn at once (one scan input per step).
+
+    Continuous-move tasks get one 32-bit word per robot and step: 24 bits for the velocity, 8
+    for the guard. Drawing them in one call before the scan, instead of splitting keys on every
+    step, keeps random-number generation from dominating the time of a step.
+    """
+    if _fast_path(env):
+        return jax.random.bits(key, (steps, batch, env.n_robots), jnp.uint32)
+    return jax.random.split(key, steps)
+
+
+def _random_actions(env: Environment, states, draw: jax.Array, batch: int):
+    """Uniform random moves and guards for a batch (guards over all ``Y`` options; infeasible
+    ones act as none, as in the reference)."""
+    n, n_guards = env.n_robots, env.n_guards
+    space = env.move_space
+    if _fast_path(env):
+        u = (draw >> 8).astype(jnp.float32) * (1.0 / (1 << 24))
+        x = space.low + (space.high - space.low) * u
+        y = (((draw & 0xFF) * n_guards) >> 8).astype(jnp.int32)
+        return x, y
+    kx, ky = jax.random.split(draw)
+    if isinstance(space, ContinuousMoves):
+        x = jax.random.uniform(kx, (batch, n), minval=space.low, maxval=space.high)
+    else:
+        logits = jnp.where(jax.vmap(env.move_mask)(states), 0.0, -jnp.inf)
+        x = jax.random.categorical(kx, logits, axis=-1).astype(jnp.int32)
+    return x, jax.random.randint(ky, (batch, n), 0, n_guards, jnp.int32)
+
+
+def make_batched_runner(env: Environment, batch: int, steps: int):
+    """Jitted ``(states, first, key) -> (states, checksum)``: ``steps`` steps of ``batch`` envs.
+
+    A finished episode restarts from that environment's cached first state ``first`` (the
+    auto-reset of Brax's ``AutoResetWrapper``), so no reset is computed on every step.
+    """
+
+    def one_step(state, first, x, y):
+        out = step(env, state, x, y)
+        over = episode_over(env, out.next_state)
+        nxt = jax.tree_util.tree_map(lambda a, b: jnp.where(over, a, b), first, out.next_state)
+        # the checksum keeps reward and observation live (XLA would drop unused work)
+        return nxt, out.reward + jnp.sum(env.observe(out.next_state))
+
+    def body(carry, draw):
+        states, first = carry
+        x, y = _random_actions(env, states, draw, batch)
+        states, val = jax.vmap(one_step)(states, first, x, y)
+        return (states, first), jnp.sum(val)
+
+    @jax.jit
+    def run(states, first, key):
+        draws = _random_inputs(env, key, steps, batch)
+        (states, _), vals = jax.lax.scan(body, (states, first), draws)
+        return states, jnp.sum(vals)
+
+    return run
+
+
+def bench_env(
+    env: Environment,
+    batch: int = 1024,
+    steps: int = 200,
+    reps: int = 7,
+    ref_time: float = 0.4,
+    seed: int = 0,
+) -> dict[str, float]:
+    """Steps/s of the batched jitted env and of the NumPy reference, measured in one run.
+
+    Repetitions alternate between the two sides (one jitted call of ``batch * steps`` steps,
+    then ``ref_time`` seconds of the reference loop) so that load from other processes hits
+    both alike; each rate is the median over ``reps``. The reference exists for route tasks.
+    """
+    if not isinstance(env, RouteEnv):
+        raise BiclError("bench env: the NumPy reference exists for route tasks only")
+    if batch < 1 or steps < 1 or reps < 1:
+        raise BiclError("bench env: --batch, --steps and --reps must be >= 1")
+    key = jax.random.PRNGKey(seed)
+    first = jax.vmap(env.reset)(jax.random.split(key, batch))
+    run = make_batched_runner(env, batch, steps)
+    states, check = run(first, first, key)  # warm-up: compile
+    jax.block_until_ready(check)
+    ref = NumpyRouteEnv(env, seed=seed)
+    ref.reset()
+    rng = np.random.default_rng(seed + 1)
+    _reference_loop(ref, rng, 0.05)  # warm-up
+    jax_rates, ref_rates = [], []
+    for r in range(reps):
+        t0 = time.perf_counter()
+        states, check = run(states, first, jax.random.fold_in(key, r + 1))
+        jax.block_until_ready((states, check))
+        jax_rates.append(batch * steps / (time.perf_counter() - t0))
+        ref_rates.append(_reference_loop(ref, rng, ref_time))
+    if not math.isfinite(float(check)):
+        raise RuntimeError("non-finite checksum in the environment benchmark")
+    jax_rate, ref_rate = float(np.median(jax_rates)), float(np.median(ref_rates))
+    return {
+        "jax_steps_per_s": jax_rate,
+        "reference_steps_per_s": ref_rate,
+        "ratio": jax_rate / ref_rate,
+        "batch": batch,
+        "steps": steps,
+        "reps": reps,
+    }

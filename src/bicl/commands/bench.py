@@ -1,0 +1,126 @@
+"""``bicl bench TARGET``: throughput benchmarks.
+
+Each target is one entry of ``TARGETS``: ``name -> Target(help, default_env, add_arguments, run,
+rows)``. ``run(env, args) -> dict`` measures, ``rows(result) -> [(label, value), ...]`` formats
+the table; ``--json`` prints the dict as one line. A new target (``train``, a team-size scaling
+table for the solver, ...) is one more entry.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from bicl.commands.common import add_set_argument, make_env_from_args
+
+
+@dataclass(frozen=True)
+class Target:
+    """One ``bicl bench`` target."""
+
+    help: str
+    default_env: str
+    add_arguments: Callable[[Any], None]
+    run: Callable[[Any, Any], dict]
+    rows: Callable[[dict], list[tuple[str, str]]]
+
+
+def _env_args(p) -> None:
+    p.add_argument("--batch", type=int, default=1024, help="environments per batch (1024)")
+    p.add_argument("--steps", type=int, default=200, help="steps per jitted call (200)")
+    p.add_argument("--reps", type=int, default=7, help="timed repetitions (7)")
+
+
+def _env_run(env, args) -> dict:
+    from bicl.bench.env import bench_env
+
+    return bench_env(env, batch=args.batch, steps=args.steps, reps=args.reps)
+
+
+def _env_rows(r: dict) -> list[tuple[str, str]]:
+    return [
+        (f"bicl, jitted, batch {r['batch']}", f"{r['jax_steps_per_s']:,.0f} steps/s"),
+        ("Python/NumPy reference, one env", f"{r['reference_steps_per_s']:,.0f} steps/s"),
+        ("ratio", f"{r['ratio']:.1f}x"),
+    ]
+
+
+def _solver_args(p) -> None:
+    p.add_argument("--batch", type=int, default=1024, help="states per batch (1024)")
+    p.add_argument("--reps", type=int, default=10, help="timed repetitions (10)")
+    p.add_argument(
+        "--no-reference", action="store_true", help="skip the plain-enumeration reference"
+    )
+
+
+def _solver_run(env, args) -> dict:
+    from bicl.bench.solver import bench_solver
+
+    return bench_solver(env, batch=args.batch, reps=args.reps, reference=not args.no_reference)
+
+
+def _solver_rows(r: dict) -> list[tuple[str, str]]:
+    rows = [(f"exact solve_guards, batch {r['batch']}", f"{r['solves_per_s']:,.0f} solves/s")]
+    if "reference_solves_per_s" in r:
+        rows += [
+            (
+                "plain enumeration of all joint guards",
+                f"{r['reference_solves_per_s']:,.0f} solves/s",
+            ),
+            ("ratio", f"{r['ratio']:.1f}x"),
+            ("max |value difference|", f"{r['max_abs_value_diff']:.2e}"),
+        ]
+    return rows
+
+
+TARGETS: dict[str, Target] = {
+    "env": Target(
+        "steps/s of the batched jitted env vs a plain Python/NumPy Gymnasium-style env",
+        "route/N4_M4",
+        _env_args,
+        _env_run,
+        _env_rows,
+    ),
+    "solver": Target(
+        "solves/s of the exact lower-level solver vs plain enumeration of all joint guards",
+        "route/N5_M4",
+        _solver_args,
+        _solver_run,
+        _solver_rows,
+    ),
+}
+
+
+def add_parser(subparsers) -> None:
+    """Register ``bicl bench`` and one sub-parser per target."""
+    p = subparsers.add_parser("bench", help="throughput benchmarks", description=__doc__)
+    targets = p.add_subparsers(dest="target", required=True, parser_class=type(p))
+    for name, target in TARGETS.items():
+        t = targets.add_parser(name, help=target.help, description=target.help)
+        t.add_argument("--env", default=target.default_env, help=f"({target.default_env})")
+        add_set_argument(t)
+        target.add_arguments(t)
+        t.add_argument("--json", action="store_true", help="print one JSON line")
+        t.set_defaults(func=run)
+
+
+def run(args) -> int:
+    """Run the chosen target and print its table or JSON line."""
+    target = TARGETS[args.target]
+    env = make_env_from_args(args.env, args.sets)
+    result = {"target": args.target, "env": args.env, **target.run(env, args)}
+    if args.json:
+        print(json.dumps(result))
+        return 0
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=f"bicl bench {args.target} on {args.env}")
+    table.add_column("")
+    table.add_column("", justify="right")
+    for label, value in target.rows(result):
+        table.add_row(label, value)
+    Console().print(table)
+    return 0
