@@ -1,0 +1,128 @@
+"""``bicl demo --out DIR``: the main job until training exists.
+
+For each route preset: print the layout (zones), the naive and random teams' returns and the exact
+solver's speed, and save a layout picture ``route_<preset>.png`` (``*`` written as ``s``) into
+DIR, with ``summary.json`` holding every number. DIR must be empty or new unless ``--force``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+
+from bicl.errors import BiclError
+
+
+def add_parser(subparsers) -> None:
+    """Register ``bicl demo``."""
+    p = subparsers.add_parser("demo", help="route presets: layouts, reference teams, solver speed")
+    p.add_argument("--out", required=True, help="output directory (must be new or empty)")
+    p.add_argument("--force", action="store_true", help="write into a non-empty --out")
+    p.add_argument(
+        "--img-dir",
+        default=None,
+        help="also save the layout pictures here (e.g. docs/img to refresh the docs)",
+    )
+    p.add_argument("--episodes", type=int, default=30, help="episodes per reference team (30)")
+    p.add_argument("--seed", type=int, default=0, help="PRNG seed (0)")
+    p.set_defaults(func=run)
+
+
+def picture_name(env_name: str) -> str:
+    """``route/N5_M4*`` -> ``route_N5_M4s.png`` (shell- and URL-friendly)."""
+    return env_name.replace("/", "_").replace("*", "s") + ".png"
+
+
+def check_out_dir(out: str, force: bool) -> Path:
+    """Refuse a non-empty (or non-directory) ``out`` unless ``force``; creates nothing."""
+    path = Path(out)
+    if path.exists() and not path.is_dir():
+        raise BiclError(f"--out {out} exists and is not a directory")
+    if path.is_dir() and any(path.iterdir()) and not force:
+        raise BiclError(f"--out {out} is not empty; pass --force to write into it")
+    return path
+
+
+def _write_json_atomic(path: Path, data) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".json")
+    with os.fdopen(fd, "w") as f:
+        json.dump(data, f, indent=2)
+        f.write("\n")
+    os.replace(tmp, path)
+
+
+def run(args) -> int:
+    """Run the demo; see the module docstring."""
+    if args.episodes < 1:
+        raise BiclError(f"--episodes must be >= 1, got {args.episodes}")
+    out = check_out_dir(args.out, args.force)
+
+    import jax
+    from rich.console import Console
+    from rich.table import Table
+
+    from bicl.bench.solver import bench_solver
+    from bicl.envs.registry import list_envs, make
+    from bicl.plots import plot_route_layout
+    from bicl.reference import reference
+    from bicl.solvers.lower_level import MAX_EXACT_COMBOS, exact_combinations
+
+    console = Console()
+    out.mkdir(parents=True, exist_ok=True)
+    img_dir = Path(args.img_dir) if args.img_dir else None
+    names = [n for n in list_envs() if n.startswith("route/")]
+    summary = {}
+    for name in names:
+        env = make(name)
+        p = env.params
+        layout = Table(
+            title=f"{name}: {p.n_robots} robots, route [0, {p.length:g}], v_max {p.v_max:g}, "
+            f"sensing {p.sensing_radius:g}",
+            title_justify="left",
+        )
+        for col in ("adversary", "zone start", "peak at", "zone end", "peak risk"):
+            layout.add_column(col, justify="right")
+        for j, (a, d, b, peak) in enumerate(p.zones.tolist()):
+            layout.add_row(str(j + 1), f"{a:g}", f"{d:g}", f"{b:g}", f"{peak:g}")
+        console.print(layout)
+        with console.status(f"{name}: reference teams and solver speed"):
+            ref = reference(env, jax.random.PRNGKey(args.seed), args.episodes)
+            combos = exact_combinations(env)
+            # batch 1024 unless the per-state enumeration is large (memory ~ batch * combos)
+            batch = max(1, min(1024, (1 << 22) // combos))
+            speed = None
+            if combos <= MAX_EXACT_COMBOS:
+                speed = bench_solver(env, batch=batch, reps=3, reference=False)["solves_per_s"]
+        picture = plot_route_layout(env, out / picture_name(name), title=f"{name} layout")
+        if img_dir is not None:
+            plot_route_layout(env, img_dir / picture_name(name), title=f"{name} layout")
+        solver = (
+            f"{speed:,.0f} solves/s ({combos} joint guards/state, batch {batch})"
+            if speed is not None
+            else f"{combos:.3g} joint guards/state: beyond exact enumeration"
+        )
+        console.print(
+            f"  naive team {ref['naive']:.2f} (variant {ref['naive_option']}), "
+            f"random team {ref['random']:.2f}\n  exact solver: {solver}\n  picture: {picture}"
+        )
+        summary[name] = {
+            **ref,
+            "solver_solves_per_s": speed,
+            "solver_batch": batch,
+            "joint_guards_per_state": combos,
+            "picture": picture.name,
+        }
+    _write_json_atomic(out / "summary.json", summary)
+
+    table = Table(title=f"bicl demo summary ({args.episodes} episodes per team)")
+    for col in ("preset", "naive", "random", "solver solves/s"):
+        table.add_column(col, justify="right")
+    for name, s in summary.items():
+        speed = s["solver_solves_per_s"]
+        speed = "too large" if speed is None else f"{speed:,.0f}"
+        table.add_row(name, f"{s['naive']:.2f}", f"{s['random']:.2f}", speed)
+    console.print(table)
+    console.print(f"wrote {out}/summary.json and {len(summary)} layout pictures")
+    return 0
