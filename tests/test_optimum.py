@@ -264,3 +264,64 @@ def test_non_integer_length_and_speed():
     res = exact_optimum(env)
     assert res.n_local == 8 and res.n_moves == 2
     assert res.team_return == pytest.approx(brute_force(env, route_moves(env)), abs=1e-4)
+
+
+# ----------------------------------------------------------------------------------------------
+# value helpers, reference entry, command and plots
+
+
+def test_optimum_return_and_gap():
+    from bicl.optimum import optimality_gap, optimum_return
+
+    env = make_route(**TINY_ROUTE)
+    v = optimum_return(env)
+    assert v == exact_optimum(env).team_return
+    assert optimum_return(bicl.make("route/N10_M4")) is None  # too large
+    assert optimum_return(bicl.make("route/N3_M3", start_spread=1.0)) is None  # random start
+    assert optimality_gap(-20.0, -25.0) == pytest.approx(0.25)
+    assert optimality_gap(None, -25.0) is None
+
+
+def test_reference_reports_the_optimum():
+    from bicl.reference import reference
+
+    env = make_route(**TINY_ROUTE)
+    out = reference(env, jax.random.PRNGKey(0), episodes=2)
+    assert out["optimum"] == exact_optimum(env).team_return >= out["naive"] - 1e-4
+    assert reference(env, jax.random.PRNGKey(0), episodes=2, optimum=False)["optimum"] is None
+
+
+def _cli(argv):
+    import argparse
+
+    from bicl.commands import optimum as cmd
+
+    parser = argparse.ArgumentParser()
+    cmd.add_parser(parser.add_subparsers())
+    args = parser.parse_args(argv)
+    return args.func(args)
+
+
+def test_command_json_and_plots(tmp_path, capsys):
+    import json
+
+    sets = [f"--set={k}={json.dumps(v)}" for k, v in TINY_ROUTE.items()]
+    png = tmp_path / "route.png"
+    assert _cli(["optimum", "route", *sets, "--json", "--plot", str(png)]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["team_return"] == exact_optimum(make_route(**TINY_ROUTE)).team_return
+    assert len(data["moves"]) == data["steps"] == len(data["positions"]) - 1
+    assert png.stat().st_size > 0 and data["plot"] == str(png)
+    assert _cli(["optimum", "route", *sets]) == 0
+    assert "team return" in capsys.readouterr().out
+    with pytest.raises(bicl.TooLargeError):
+        _cli(["optimum", "route/N3_M3", "--max-states", "10"])
+
+    from bicl.optimum_plots import as_rollout, plot_optimum
+
+    g = tiny_graph()
+    res = exact_optimum(g)
+    ro = as_rollout(g, res)
+    assert int(ro.length) == res.steps and float(ro.ret) == pytest.approx(res.team_return)
+    np.testing.assert_array_equal(np.asarray(ro.states.node), res.positions[:-1])
+    assert plot_optimum(g, res, tmp_path / "graph.png").stat().st_size > 0

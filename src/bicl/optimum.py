@@ -500,3 +500,39 @@ def _replay(env, space, s0, policy, slots, symmetric, keys, radix, offsets, nxt)
         np.asarray(rewards, np.float32),
         terminated,
     )
+
+
+# --------------------------------------------------------------------------------------------
+# the value alone, for reference tables and optimality gaps
+
+_VALUE_CACHE: dict[tuple, float | None] = {}
+
+
+def _env_key(env: Environment) -> tuple:
+    leaves, tree = jax.tree.flatten(env)
+    return (type(env), str(tree), *(np.asarray(v).tobytes() for v in leaves))
+
+
+def optimum_return(env: Environment, **limits: int) -> float | None:
+    """``exact_optimum(env).team_return``, or ``None`` when the instance is too large
+    (``TooLargeError``) or has no exact optimum here (a random start, another task).
+
+    Cached per process on the environment's parameters, so reports that ask again are free.
+    ``limits`` are passed on (``max_states``, ``max_pairs``, ``max_evals``).
+    """
+    key = (_env_key(env), tuple(sorted(limits.items())))
+    if key not in _VALUE_CACHE:
+        try:
+            _VALUE_CACHE[key] = exact_optimum(env, **limits).team_return
+        except (TooLargeError, InvalidParamError):
+            _VALUE_CACHE[key] = None
+    return _VALUE_CACHE[key]
+
+
+def optimality_gap(optimum: float | None, achieved: float) -> float | None:
+    """``(optimum - achieved) / |optimum|`` (``None`` without an optimum; ``0`` if both are 0)."""
+    if optimum is None:
+        return None
+    if optimum == 0:
+        return 0.0 if achieved == 0 else math.inf
+    return (optimum - achieved) / abs(optimum)

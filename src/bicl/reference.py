@@ -135,16 +135,23 @@ def random_team_return(env: Environment, key: jax.Array, episodes: int = 30) -> 
     return float(_random_returns(env, jax.random.split(key, episodes)).mean())
 
 
-def reference(env: Environment, key: jax.Array, episodes: int = 30) -> dict[str, float | int]:
-    """Reference returns of ``env``: ``naive``, ``naive_option`` and ``random``.
+def reference(
+    env: Environment, key: jax.Array, episodes: int = 30, optimum: bool = True
+) -> dict[str, float | int | None]:
+    """Reference returns of ``env``: ``naive``, ``naive_option``, ``random`` and ``optimum``.
 
     The random team is averaged over ``episodes`` episodes; the naive team over the same number
-    of resets per variant (identical episodes when the reset is deterministic).
+    of resets per variant (identical episodes when the reset is deterministic). ``optimum`` is
+    the exact centralised optimum (:func:`bicl.optimum.optimum_return`; ``None`` when the
+    instance is too large or has a random start; skipped, ``None``, with ``optimum=False``).
     """
+    from bicl.optimum import optimum_return
+
     k_naive, k_random = jax.random.split(key)
     naive, option = naive_team_return(env, k_naive, episodes)
     return {
         "naive": naive,
         "naive_option": option,
         "random": random_team_return(env, k_random, episodes),
+        "optimum": optimum_return(env) if optimum else None,
     }

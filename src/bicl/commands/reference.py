@@ -54,5 +54,11 @@ def run(args) -> int:
         "naive", f"{result['naive']:.2f}", f"best variant: option {result['naive_option']}"
     )
     table.add_row("random", f"{result['random']:.2f}", "uniform moves, uniform feasible guards")
+    opt = result.get("optimum")
+    table.add_row(
+        "optimum",
+        "n/a" if opt is None else f"{opt:.2f}",
+        "exact centralised optimum (n/a: too large or random start)",
+    )
     Console().print(table)
     return 0

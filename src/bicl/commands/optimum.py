@@ -1,0 +1,76 @@
+"""``bicl optimum ENV``: the exact centralised optimum of an instance and its trajectory."""
+
+from __future__ import annotations
+
+import json
+
+from bicl.commands.common import add_set_argument, make_env_from_args
+
+
+def add_parser(subparsers) -> None:
+    """Register ``bicl optimum``."""
+    from bicl.optimum import MAX_EVALS, MAX_PAIRS, MAX_STATES
+
+    p = subparsers.add_parser(
+        "optimum",
+        help="exact best team return (dynamic programming over joint states) and its trajectory",
+        description=(
+            "Exact centralised optimum from the reset state: backward induction over "
+            "symmetry-reduced joint states with the exact guard argmax in every step. Route: "
+            "over integer velocities 0..floor(v_max) (continuous or negative velocities could "
+            "do slightly better); graph: over every valid move. Instances beyond the limits "
+            "are refused with an error naming their size."
+        ),
+    )
+    p.add_argument("env", help="environment name, e.g. route/N4_M4 or graph/dense_3_10/0")
+    add_set_argument(p)
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
+    p.add_argument("--plot", metavar="PATH", help="draw the optimal trajectory to PATH (.png)")
+    p.add_argument("--max-states", type=int, default=MAX_STATES, help="joint-state limit")
+    p.add_argument("--max-pairs", type=int, default=MAX_PAIRS, help="state-move pair limit")
+    p.add_argument(
+        "--max-evals", type=int, default=MAX_EVALS, help="utility-evaluation limit (pairs x K^n)"
+    )
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    """Compute, print and optionally draw the exact optimum."""
+    env = make_env_from_args(args.env, args.sets)
+    from bicl.optimum import exact_optimum
+
+    res = exact_optimum(
+        env, max_states=args.max_states, max_pairs=args.max_pairs, max_evals=args.max_evals
+    )
+    plot = None
+    if args.plot:
+        from bicl.optimum_plots import plot_optimum
+
+        plot = str(plot_optimum(env, res, args.plot))
+    if args.json:
+        print(json.dumps({"env": args.env, **res.to_dict(), "plot": plot}))
+        return 0
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=f"exact optimum of {args.env}")
+    table.add_column("quantity")
+    table.add_column("value", justify="right")
+    rows = [
+        ("team return", f"{res.team_return:.4f}"),
+        ("steps", f"{res.steps}" + ("" if res.terminated else " (truncated)")),
+        ("action set", res.action_set),
+        ("joint states", f"{res.n_states:,}" + (" (sorted)" if res.symmetric else "")),
+        ("state-move pairs", f"{res.n_pairs:,}"),
+        ("utility evaluations", f"{res.n_evals:,}"),
+        ("backups", f"{res.backups}"),
+        ("time", f"{res.wall_s:.1f} s"),
+        ("DP tables", f"{res.table_bytes / 2**20:.1f} MiB"),
+        ("peak memory (process)", f"{res.peak_rss_bytes / 2**20:.0f} MiB"),
+    ]
+    if plot:
+        rows.append(("plot", plot))
+    for k, v in rows:
+        table.add_row(k, v)
+    Console().print(table)
+    return 0
