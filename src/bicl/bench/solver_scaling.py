@@ -51,6 +51,7 @@ def solver_scaling(
     reps: int = 3,
     seed: int = 0,
     max_exact_combos: int = 1 << 16,
+    overrides: dict | None = None,
 ) -> list[dict]:
     """One row per team size: solves/s of approx and exact, approx's gap to exact.
 
@@ -59,6 +60,7 @@ def solver_scaling(
         env_name: the task layout; any registered env accepting ``n_robots``.
         batch, reps, seed: states per timing batch, timed repetitions (median), state seed.
         max_exact_combos: skip the exact solver beyond this many joint guards per state.
+        overrides: further parameters of ``env_name`` (``n_robots`` is set per row).
 
     Returns:
         dicts with ``n_robots``, ``combos`` (``K^n``), ``auto`` (the method ``"auto"`` picks),
@@ -69,7 +71,7 @@ def solver_scaling(
         raise BiclError("solver scaling: batch and reps must be >= 1")
     rows = []
     for n in team_sizes:
-        env = make(env_name, n_robots=int(n))
+        env = make(env_name, **{**(overrides or {}), "n_robots": int(n)})
         states, xs = sample_states(env, jax.random.PRNGKey(seed), batch)
         combos = exact_combinations(env)
         approx = jax.jit(

@@ -75,6 +75,44 @@ def _solver_rows(r: dict) -> list[tuple[str, str]]:
     return rows
 
 
+def _scaling_args(p) -> None:
+    p.add_argument(
+        "--sizes", default="5,10,20,32,64", help="comma-separated team sizes (5,10,20,32,64)"
+    )
+    p.add_argument("--batch", type=int, default=256, help="states per team size (256)")
+    p.add_argument("--reps", type=int, default=3, help="timed repetitions (3)")
+
+
+def _scaling_run(env, args) -> dict:
+    from bicl.bench.solver_scaling import solver_scaling
+    from bicl.commands.common import parse_overrides
+    from bicl.errors import BiclError
+
+    try:
+        sizes = tuple(int(v) for v in args.sizes.split(","))
+    except ValueError:
+        raise BiclError(f"--sizes must be comma-separated integers, got {args.sizes!r}") from None
+    rows = solver_scaling(
+        sizes, args.env, batch=args.batch, reps=args.reps, overrides=parse_overrides(args.sets)
+    )
+    return {"rows": rows}
+
+
+def _scaling_rows(r: dict) -> list[tuple[str, str]]:
+    def f(v, spec):
+        return "-" if v is None else format(v, spec)
+
+    return [
+        (
+            f"{row['n_robots']} robots (K^n = {row['combos']:.3g}, auto: {row['auto']})",
+            f"approx {row['approx_solves_per_s']:,.0f}/s, exact "
+            f"{f(row['exact_solves_per_s'], ',.0f')}/s, gap mean {f(row['gap_mean'], '.1e')}, "
+            f"worst {f(row['gap_worst'], '.1e')}",
+        )
+        for row in r["rows"]
+    ]
+
+
 TARGETS: dict[str, Target] = {
     "env": Target(
         "steps/s of the batched jitted env vs a plain Python/NumPy Gymnasium-style env",
@@ -89,6 +127,13 @@ TARGETS: dict[str, Target] = {
         _solver_args,
         _solver_run,
         _solver_rows,
+    ),
+    "solver-scaling": Target(
+        "approximate vs exact lower level by team size: solves/s and gap to exact",
+        "route/N20_M6",
+        _scaling_args,
+        _scaling_run,
+        _scaling_rows,
     ),
 }
 
