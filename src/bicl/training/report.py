@@ -1,0 +1,186 @@
+"""Final numbers of a training run: ``summary.json``, ``report.md`` and the rich table.
+
+Numbers are taken at the last evaluation point. Means and 95% bootstrap CIs are over seeds (per
+``c``); the convergence episode (SPEC §5) is read from the seed-mean RL-Reward curve of each
+``c``. With one ``c`` the top-level fields are that ``c``'s; with several they pool every run and
+``per_c`` holds the per-``c`` entries (the meaningful ones).
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bicl.stats import bootstrap_ci, convergence_episode, iqm
+
+
+def params_sha256(params: Any) -> str:
+    """sha256 over the raw bytes of every leaf of ``params`` in tree order (C-contiguous)."""
+    import jax
+
+    digest = hashlib.sha256()
+    for leaf in jax.tree.leaves(params):
+        digest.update(np.ascontiguousarray(np.asarray(leaf)).tobytes())
+    return digest.hexdigest()
+
+
+def curves(history: Sequence[dict], name: str) -> np.ndarray:
+    """float[P, R] of metric ``name`` over the evaluation points (NaN where missing)."""
+    n_runs = len(next(iter(history[0]["metrics"].values())))
+    out = np.full((len(history), n_runs), np.nan)
+    for p, point in enumerate(history):
+        if name in point["metrics"]:
+            out[p] = np.asarray(point["metrics"][name], np.float64)
+    return out
+
+
+def _stats(rl_final, t_final, rl_curve, episodes) -> dict:
+    gap = rl_final - t_final
+    return {
+        "t_reward_mean": float(np.mean(t_final)),
+        "t_reward_ci95": list(bootstrap_ci(t_final)),
+        "t_reward_iqm": iqm(t_final),
+        "rl_reward_mean": float(np.mean(rl_final)),
+        "rl_reward_ci95": list(bootstrap_ci(rl_final)),
+        "r_gap_mean": float(np.mean(gap)),
+        "r_gap_ci95": list(bootstrap_ci(gap)),
+        "convergence_episode": convergence_episode(np.mean(rl_curve, axis=1), episodes),
+    }
+
+
+def summarize(
+    history: Sequence[dict],
+    run_info: Sequence[dict],
+    *,
+    env: str,
+    algo: str,
+    wall_s: float,
+    sha256: str,
+    plots: dict[str, str] | None = None,
+) -> dict:
+    """The ``summary.json`` content from the metrics history and the runs' (seed, c)."""
+    episodes = np.asarray([point["episode"] for point in history])
+    rl, t = curves(history, "rl_reward"), curves(history, "t_reward")
+    cs = np.asarray([r["c"] for r in run_info], np.float64)
+    c_values = list(dict.fromkeys(float(c) for c in cs))
+    per_c = []
+    for c in c_values:
+        sel = cs == c
+        stats = _stats(rl[-1, sel], t[-1, sel], rl[:, sel], episodes)
+        per_c.append({"c": c, "seeds": int(sel.sum()), **stats})
+    top = per_c[0] if len(per_c) == 1 else _stats(rl[-1], t[-1], rl, episodes)
+    top = {k: v for k, v in top.items() if k not in ("c", "seeds")}
+    runs = [
+        {
+            **info,
+            "t_reward": float(t[-1, i]),
+            "rl_reward": float(rl[-1, i]),
+            "r_gap": float(rl[-1, i] - t[-1, i]),
+            "convergence_episode": convergence_episode(rl[:, i], episodes),
+        }
+        for i, info in enumerate(run_info)
+    ]
+    return {
+        "env": env,
+        "algo": algo,
+        "c": c_values,
+        "seeds": int(len(run_info) // max(1, len(c_values))),
+        **top,
+        "episodes": int(episodes[-1]),
+        "eval_points": len(history),
+        "wall_s": float(wall_s),
+        "params_sha256": sha256,
+        "per_c": per_c,
+        "runs": runs,
+        "plots": dict(plots or {}),
+    }
+
+
+def _fmt(v: float | None, digits: int = 2) -> str:
+    return "n/a" if v is None else f"{v:.{digits}f}"
+
+
+def table_rows(summary: dict) -> list[list[str]]:
+    """Rows ``c, seeds, T-Reward mean [CI], RL-Reward, R-Gap, convergence`` of the summary."""
+    rows = []
+    for e in summary["per_c"]:
+        lo, hi = e["t_reward_ci95"]
+        conv = e["convergence_episode"]
+        rows.append(
+            [
+                f"{e['c']:g}",
+                str(e["seeds"]),
+                f"{_fmt(e['t_reward_mean'])} [{_fmt(lo)}, {_fmt(hi)}]",
+                _fmt(e["rl_reward_mean"]),
+                _fmt(e["r_gap_mean"]),
+                "not converged" if conv is None else str(conv),
+            ]
+        )
+    return rows
+
+
+HEADERS = ("c", "seeds", "T-Reward mean [95% CI]", "RL-Reward", "R-Gap", "convergence episode")
+
+
+def report_markdown(summary: dict, config: dict) -> str:
+    """The text of ``report.md``: what ran, the summary table, links to the plots and files."""
+    train = config["train"]
+    lines = [
+        f"# Training report: {summary['algo']} on {summary['env']}",
+        "",
+        f"{summary['episodes']} episodes, {summary['seeds']} seed(s) per c, "
+        f"{summary['eval_points']} evaluation points (every {train['eval_every']} episodes, "
+        f"{train['eval_episodes']} executions each), training wall time "
+        f"{summary['wall_s']:.1f} s.",
+        "",
+        "T-Reward: greedy moves + greedy imitation guards, decentralised (the true performance); "
+        "RL-Reward: greedy moves + the optimiser's guards; R-Gap = RL-Reward - T-Reward. "
+        "Returns are undiscounted and unshaped, goal bonus included; values at the last "
+        "evaluation point, mean and 95% bootstrap CI over seeds.",
+        "",
+        "| " + " | ".join(HEADERS) + " |",
+        "|" + "|".join("---:" for _ in HEADERS) + "|",
+    ]
+    lines += ["| " + " | ".join(row) + " |" for row in table_rows(summary)]
+    lines += ["", f"`params_sha256`: `{summary['params_sha256']}`", ""]
+    if summary["plots"]:
+        lines += ["## Plots", ""]
+        for title, rel in summary["plots"].items():
+            lines += [f"### {title}", "", f"![{title}]({rel})", ""]
+    lines += [
+        "## Files",
+        "",
+        "- [config.json](config.json): the resolved configuration",
+        "- [metrics.csv](metrics.csv) / [metrics.jsonl](metrics.jsonl): every evaluation point",
+        "- [summary.json](summary.json): these numbers, per run too",
+        "- `tb/`: TensorBoard (`tensorboard --logdir tb`); `checkpoints/`: orbax checkpoints",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def rich_table(summary: dict):
+    """The summary table as a ``rich.table.Table`` (what ``bicl train`` prints at the end)."""
+    from rich.table import Table
+
+    table = Table(
+        title=f"{summary['algo']} on {summary['env']}: {summary['episodes']} episodes, "
+        f"{summary['wall_s']:.0f} s",
+        title_justify="left",
+    )
+    for h in HEADERS:
+        table.add_column(h, justify="right")
+    for row in table_rows(summary):
+        table.add_row(*row)
+    return table
+
+
+def write_report(run_dir: Path, summary: dict, config: dict) -> Path:
+    """Write ``report.md`` atomically; returns its path."""
+    from bicl.training.rundir import atomic_write_text
+
+    return atomic_write_text(run_dir / "report.md", report_markdown(summary, config))

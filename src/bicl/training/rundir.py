@@ -1,0 +1,307 @@
+"""The run directory of ``bicl train``: layout, atomic writes, metrics files, TensorBoard events
+and orbax checkpoints.
+
+Layout (every name below is created by the runner; nothing else in the directory is touched)::
+
+    config.json          fully resolved configuration (what ``--resume`` rebuilds from)
+    metrics.csv          one row per evaluation point per run
+    metrics.jsonl        the same rows as JSON lines
+    tb/                  TensorBoard event files, one sub-directory per run
+    checkpoints/         orbax checkpoints ``ep_<episode>/state`` + ``ep_<episode>/history.json``,
+                         and ``latest.json`` naming the newest complete one
+    plots/               learning curves, an execution trajectory / drawing
+    summary.json         final numbers (T-Reward mean and CI, R-Gap, params_sha256, ...)
+    report.md            a short human-readable report
+
+Every file is written to a temporary name in the same directory and moved into place with
+``os.replace``, so a reader (or a crash) never sees half a file. A checkpoint becomes visible only
+when ``latest.json`` is rewritten after orbax has finished, so an interrupted save leaves the
+previous checkpoint in charge.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+import shutil
+import tempfile
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+from bicl.errors import BiclError
+
+#: every entry the runner creates in a run directory (``--force`` removes exactly these)
+RUN_ENTRIES: tuple[str, ...] = (
+    "config.json",
+    "metrics.csv",
+    "metrics.jsonl",
+    "tb",
+    "checkpoints",
+    "plots",
+    "summary.json",
+    "report.md",
+)
+
+
+# ---------------------------------------------------------------------------------------------
+# atomic writes
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
+    """Write ``text`` to ``path`` atomically (temporary file in the same folder + os.replace)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def to_jsonable(value: Any) -> Any:
+    """Plain JSON data from numbers, numpy/JAX arrays, tuples, paths and dicts.
+
+    Non-finite floats become the strings ``"inf"``, ``"-inf"``, ``"nan"`` (strict JSON has no
+    such numbers); :func:`from_json_float` reads them back.
+    """
+    import numpy as np
+
+    if isinstance(value, dict):
+        return {str(k): to_jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [to_jsonable(v) for v in value]
+    if isinstance(value, Path):
+        return str(value)
+    if isinstance(value, bool | np.bool_):
+        return bool(value)
+    if isinstance(value, int | np.integer):
+        return int(value)
+    if isinstance(value, float | np.floating):
+        v = float(value)
+        if math.isfinite(v):
+            return v
+        return "nan" if math.isnan(v) else ("inf" if v > 0 else "-inf")
+    if hasattr(value, "shape") and hasattr(value, "dtype"):  # numpy or JAX array
+        return to_jsonable(np.asarray(value).tolist())
+    return value
+
+
+def from_json_float(value: Any) -> float | None:
+    """Inverse of :func:`to_jsonable` for one float (``None`` stays ``None``)."""
+    if value is None:
+        return None
+    return float(value)  # float("inf") / float("nan") parse the string forms
+
+
+def atomic_write_json(path: str | os.PathLike, data: Any) -> Path:
+    """Write ``data`` as indented JSON atomically."""
+    return atomic_write_text(path, json.dumps(to_jsonable(data), indent=2) + "\n")
+
+
+def read_json(path: str | os.PathLike, what: str) -> Any:
+    """Read a JSON file; a missing or corrupt file is a one-line ``BiclError`` naming ``what``."""
+    try:
+        with open(path, encoding="utf-8") as fh:
+            return json.load(fh)
+    except FileNotFoundError:
+        raise BiclError(f"{what} not found: {path}") from None
+    except (OSError, json.JSONDecodeError) as err:
+        raise BiclError(f"cannot read {what} {path}: {err}") from None
+
+
+# ---------------------------------------------------------------------------------------------
+# the directory itself
+
+
+def check_new_run_dir(out: str | os.PathLike, force: bool) -> Path:
+    """Validate ``out`` for a new run without creating anything.
+
+    A new or empty directory is fine; a non-empty one needs ``force``; a file is refused.
+    """
+    path = Path(out)
+    if path.exists() and not path.is_dir():
+        raise BiclError(f"--out {path} exists and is not a directory")
+    if path.is_dir() and any(path.iterdir()) and not force:
+        raise BiclError(f"--out {path} is not empty; pass --force to reuse it, or --resume it")
+    return path
+
+
+def prepare_run_dir(path: Path) -> None:
+    """Create ``path`` and remove the entries a previous run left there (only ``RUN_ENTRIES``,
+    so a stale checkpoint or event file can never be mistaken for the new run's)."""
+    path.mkdir(parents=True, exist_ok=True)
+    for name in RUN_ENTRIES:
+        entry = path / name
+        if entry.is_dir() and not entry.is_symlink():
+            shutil.rmtree(entry)
+        elif entry.exists() or entry.is_symlink():
+            entry.unlink()
+
+
+# ---------------------------------------------------------------------------------------------
+# metrics files
+
+#: column order of metrics.csv (metrics not listed here follow in sorted order)
+LEADING_COLUMNS: tuple[str, ...] = (
+    "run",
+    "seed_index",
+    "c",
+    "episode",
+    "rl_reward",
+    "t_reward",
+    "r_gap",
+    "c_k",
+)
+TRAILING_COLUMNS: tuple[str, ...] = ("train_return", "episode_length", "wall_s")
+
+
+def columns_of(rows: Sequence[dict]) -> list[str]:
+    """Stable column order for ``rows``: leading columns, losses (sorted), trailing columns."""
+    keys: set[str] = set()
+    for row in rows:
+        keys.update(row)
+    lead = [k for k in LEADING_COLUMNS if k in keys]
+    trail = [k for k in TRAILING_COLUMNS if k in keys]
+    middle = sorted(keys - set(lead) - set(trail))
+    return lead + middle + trail
+
+
+def write_metrics(run_dir: Path, rows: Sequence[dict]) -> None:
+    """(Re)write ``metrics.csv`` and ``metrics.jsonl`` from all rows (a missing value is an empty
+    CSV cell and a JSON ``null``; e.g. losses at episode 0, before any update)."""
+    cols = columns_of(rows)
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(cols)
+    for row in rows:
+        writer.writerow(["" if row.get(k) is None else _csv_value(row[k]) for k in cols])
+    atomic_write_text(run_dir / "metrics.csv", buf.getvalue())
+    lines = [json.dumps(to_jsonable({k: row.get(k) for k in cols})) for row in rows]
+    atomic_write_text(run_dir / "metrics.jsonl", "".join(line + "\n" for line in lines))
+
+
+def _csv_value(v: Any) -> str:
+    if isinstance(v, float):
+        return repr(v)  # shortest exact form
+    return str(v)
+
+
+def read_metrics_jsonl(path: str | os.PathLike) -> list[dict]:
+    """The rows of a ``metrics.jsonl`` file."""
+    with open(path, encoding="utf-8") as fh:
+        return [json.loads(line) for line in fh if line.strip()]
+
+
+# ---------------------------------------------------------------------------------------------
+# TensorBoard
+
+
+class TensorBoard:
+    """One tensorboardX writer per run in ``tb/<run label>/``, scalars ``eval/*``, ``train/*``."""
+
+    def __init__(self, root: Path, labels: Sequence[str]):
+        from tensorboardX import SummaryWriter
+
+        self.writers = [SummaryWriter(logdir=str(root / label)) for label in labels]
+
+    def add(self, episode: int, per_run: Sequence[dict]) -> None:
+        """Write one evaluation point: ``per_run[r]`` maps metric name -> value (None skipped)."""
+        for writer, metrics in zip(self.writers, per_run, strict=True):
+            for name, value in metrics.items():
+                if value is None:
+                    continue
+                group = "eval" if name in ("rl_reward", "t_reward", "r_gap") else "train"
+                writer.add_scalar(f"{group}/{name}", value, episode)
+            writer.flush()
+
+    def close(self) -> None:
+        for writer in self.writers:
+            writer.close()
+
+
+# ---------------------------------------------------------------------------------------------
+# checkpoints
+
+
+def checkpoint_name(episode: int) -> str:
+    """Folder name of the checkpoint taken at ``episode`` (zero-padded so names sort)."""
+    return f"ep_{episode:09d}"
+
+
+class Checkpoints:
+    """Orbax checkpoints of the batched run state plus the metrics history up to that point.
+
+    ``save`` writes ``<name>/state`` (orbax, waited for), then ``<name>/history.json``, then
+    ``latest.json``; only then are older checkpoints beyond ``keep`` deleted.
+    """
+
+    def __init__(self, root: Path, keep: int = 2):
+        self.root, self.keep = Path(root), max(1, int(keep))
+
+    def latest(self) -> dict | None:
+        """The ``latest.json`` record (``name``, ``episode``, ``eval_points``) or None."""
+        path = self.root / "latest.json"
+        if not path.exists():
+            return None
+        return read_json(path, "checkpoint index")
+
+    def save(self, runs: Any, history: list[dict], episode: int) -> Path:
+        """Checkpoint ``runs`` (a pytree of arrays) with ``history`` taken at ``episode``."""
+        import orbax.checkpoint as ocp
+
+        name = checkpoint_name(episode)
+        folder = self.root / name
+        if folder.exists():  # a leftover of an interrupted save of this very episode
+            shutil.rmtree(folder)
+        folder.mkdir(parents=True)
+        ckptr = ocp.StandardCheckpointer()
+        try:
+            ckptr.save((folder / "state").absolute(), runs)
+            ckptr.wait_until_finished()
+        finally:
+            ckptr.close()
+        atomic_write_json(folder / "history.json", history)
+        atomic_write_json(
+            self.root / "latest.json",
+            {"name": name, "episode": int(episode), "eval_points": len(history)},
+        )
+        self._prune(keep_name=name)
+        return folder
+
+    def _prune(self, keep_name: str) -> None:
+        names = sorted(p.name for p in self.root.iterdir() if p.is_dir() and p.name != keep_name)
+        for old in names[: max(0, len(names) - (self.keep - 1))]:
+            shutil.rmtree(self.root / old, ignore_errors=True)
+
+    def restore(self, target: Any) -> tuple[Any, list[dict], dict]:
+        """Restore the latest checkpoint into ``target``'s structure and dtypes (an abstract
+        tree, e.g. ``jax.eval_shape`` of the initial runs); returns (runs, history, record)."""
+        import orbax.checkpoint as ocp
+
+        record = self.latest()
+        if record is None:
+            raise BiclError(f"no checkpoint in {self.root}; nothing to resume")
+        folder = self.root / record["name"]
+        history = read_json(folder / "history.json", "checkpoint history")
+        ckptr = ocp.StandardCheckpointer()
+        try:
+            runs = ckptr.restore((folder / "state").absolute(), target)
+        except (ValueError, KeyError, TypeError, FileNotFoundError) as err:
+            first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+            raise BiclError(f"cannot restore checkpoint {folder}: {first}") from None
+        finally:
+            ckptr.close()
+        return runs, history, record
+
+
+def run_labels(run_info: Iterable[dict]) -> list[str]:
+    """Folder-friendly labels ``run00_seed0_c10`` of the runs."""
+    return [f"run{r['run']:02d}_seed{r['seed_index']}_c{r['c']:g}" for r in run_info]
