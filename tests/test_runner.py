@@ -1,0 +1,329 @@
+"""The training runner (issue 4): run directory, resume bit-identity, Ctrl-C, NaN stop, eval,
+validation before writing.
+
+Compilation dominates, so every training here uses one tiny configuration (route/N3_M3 with a
+15-step horizon, 2 runs, 48 episodes in chunks of 16), the runner's in-process program cache, and
+a persistent XLA cache shared by the test processes.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+
+import jax
+import numpy as np
+import pytest
+
+from bicl.errors import BiclError
+from bicl.training import runner
+from bicl.training.report import params_sha256
+from bicl.training.rundir import read_metrics_jsonl
+
+ENV = "route/N3_M3"
+OVERRIDES = {"max_steps": 15}
+CONFIG = {
+    "n_envs": 8,
+    "eval_every": 16,
+    "eval_episodes": 4,
+    "batch_size": 16,
+    "buffer_size": 256,
+    "warmup": 32,
+}
+KW = dict(c=10.0, seeds=2, seed=0, overrides=OVERRIDES, config=CONFIG, progress=False)
+
+
+@pytest.fixture(scope="session", autouse=True)
+def compile_cache(tmp_path_factory):
+    """A persistent XLA cache for the session (shared by xdist workers): train(16) and
+    train(48) compile to the same program, so the second one loads it."""
+    from jax.experimental.compilation_cache import compilation_cache as cc
+
+    root = tmp_path_factory.getbasetemp()
+    shared = (root.parent if os.environ.get("PYTEST_XDIST_WORKER") else root) / "jax-cache"
+    before = jax.config.jax_compilation_cache_dir
+    jax.config.update("jax_compilation_cache_dir", str(shared))
+    cc.reset_cache()  # other tests may already have initialised it (without a directory)
+    yield shared
+    jax.config.update("jax_compilation_cache_dir", before)
+    cc.reset_cache()
+
+
+@pytest.fixture(scope="module")
+def full(tmp_path_factory):
+    """An uninterrupted 48-episode run."""
+    out = tmp_path_factory.mktemp("full") / "run"
+    return runner.train(ENV, out=out, episodes=48, **KW)
+
+
+def _rows_without_wall(rows):
+    return [{k: v for k, v in r.items() if k != "wall_s"} for r in rows]
+
+
+# ---------------------------------------------------------------------------------------------
+# resume
+
+
+def test_resume_bit_identical(full, tmp_path):
+    out = tmp_path / "run"
+    first = runner.train(ENV, out=out, episodes=16, **KW)
+    assert first.summary["episodes"] == 16
+    assert json.loads((out / "checkpoints" / "latest.json").read_text())["episode"] == 16
+    resumed = runner.resume(out, episodes=48, progress=False)
+    assert resumed.params_sha256 == full.params_sha256
+    assert resumed.summary["episodes"] == 48
+    # the metrics files are rewritten from the checkpoint's history: same rows as uninterrupted
+    assert _rows_without_wall(read_metrics_jsonl(out / "metrics.jsonl")) == _rows_without_wall(
+        read_metrics_jsonl(full.out / "metrics.jsonl")
+    )
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["train"]["episodes"] == 48
+    assert cfg["resumed"][0]["from_episode"] == 16
+
+
+def test_resume_of_finished_run_rewrites_outputs_only(full, tmp_path):
+    import shutil
+
+    out = tmp_path / "copy"
+    shutil.copytree(full.out, out)
+    (out / "summary.json").unlink()
+    again = runner.resume(out, progress=False)
+    assert again.params_sha256 == full.params_sha256
+    assert (out / "summary.json").exists()
+
+
+def test_resume_refuses_fewer_episodes_and_non_run_dirs(full, tmp_path):
+    with pytest.raises(BiclError, match="below the 48 episodes"):
+        runner.resume(full.out, episodes=32, progress=False)
+    with pytest.raises(BiclError, match="does not exist"):
+        runner.resume(tmp_path / "nothing", progress=False)
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(BiclError, match="config"):
+        runner.resume(tmp_path / "empty", progress=False)
+    with pytest.raises(BiclError, match="multiple of eval_every"):
+        runner.resume(full.out, episodes=50, progress=False)
+
+
+# ---------------------------------------------------------------------------------------------
+# Ctrl-C and divergence (the compiled chunk is wrapped so the event happens at a known chunk)
+
+
+def _patched_chunk(monkeypatch, on_call: int, effect):
+    real = runner.programs
+    calls = {"n": 0}
+
+    def programs(plan):
+        progs = real(plan)
+
+        def chunk(runs, hps):
+            calls["n"] += 1
+            new, metrics = progs.chunk(runs, hps)
+            if calls["n"] == on_call:
+                return effect(new, metrics)
+            return new, metrics
+
+        return runner.Programs(progs.init, progs.first, chunk, progs.trajectory)
+
+    monkeypatch.setattr(runner, "programs", programs)
+
+
+def test_ctrl_c_saves_checkpoint_and_resume_is_bit_identical(full, tmp_path, monkeypatch):
+    def interrupt(new, metrics):
+        raise KeyboardInterrupt
+
+    _patched_chunk(monkeypatch, on_call=2, effect=interrupt)  # during episodes 16..32
+    out = tmp_path / "run"
+    with pytest.raises(runner.TrainingInterrupted) as info:
+        runner.train(ENV, out=out, episodes=48, **KW)
+    message = str(info.value)
+    assert "episode 16 of 48" in message and f"bicl train --resume {out}" in message
+    assert json.loads((out / "checkpoints" / "latest.json").read_text())["episode"] == 16
+    episodes = sorted({r["episode"] for r in read_metrics_jsonl(out / "metrics.jsonl")})
+    assert episodes == [0, 16]
+    assert not (out / "summary.json").exists()
+    monkeypatch.undo()
+    resumed = runner.resume(out, progress=False)
+    assert resumed.params_sha256 == full.params_sha256
+
+
+def test_nan_loss_stops_and_keeps_last_good_checkpoint(tmp_path, monkeypatch):
+    def poison(new, metrics):
+        bad = dict(metrics)
+        bad["critic_loss"] = metrics["critic_loss"].at[1].set(np.nan)
+        return new, bad
+
+    _patched_chunk(monkeypatch, on_call=2, effect=poison)
+    out = tmp_path / "run"
+    with pytest.raises(runner.TrainingDiverged) as info:
+        runner.train(ENV, out=out, episodes=48, **KW)
+    message = str(info.value)
+    assert "\n" not in message
+    assert "critic_loss" in message and "episode 32" in message
+    assert "run 1 (seed index 1, c=10)" in message and "episode 16" in message
+    assert isinstance(info.value, BiclError)
+    latest = json.loads((out / "checkpoints" / "latest.json").read_text())
+    assert latest["episode"] == 16
+    rows = read_metrics_jsonl(out / "metrics.jsonl")
+    assert max(r["episode"] for r in rows) == 16
+    assert all(r["critic_loss"] is None or np.isfinite(r["critic_loss"]) for r in rows)
+
+
+# ---------------------------------------------------------------------------------------------
+# the run directory
+
+
+def test_run_directory_contents(full):
+    out = full.out
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["env"]["name"] == ENV and cfg["env"]["overrides"] == OVERRIDES
+    assert cfg["env"]["params"]["max_steps"] == 15 and cfg["env"]["params"]["n_robots"] == 3
+    assert cfg["algo"]["name"] == "bicl"
+    assert {"ddpg", "qmix", "imitation"} <= set(cfg["algo"]["config"])
+    assert cfg["train"]["eval_every"] == 16 and cfg["train"]["episodes"] == 48
+    hp = {"c": 10.0, "penalty_rate": 2e-3, "h": 3000.0}
+    assert [r["hparams"] for r in cfg["runs"]] == [hp, hp]
+    assert cfg["seeds"] == 2 and cfg["versions"]["jax"] == jax.__version__
+
+    with open(out / "metrics.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 4 * 2  # evaluation points 0, 16, 32, 48 x 2 runs
+    assert [int(r["episode"]) for r in rows] == [0, 0, 16, 16, 32, 32, 48, 48]
+    for col in (
+        "run",
+        "seed_index",
+        "c",
+        "rl_reward",
+        "t_reward",
+        "r_gap",
+        "c_k",
+        "critic_loss",
+        "actor_loss",
+        "imitation_loss",
+        "train_return",
+        "wall_s",
+    ):
+        assert col in rows[0], col
+    assert rows[0]["critic_loss"] == ""  # no update before episode 0
+    jsonl = read_metrics_jsonl(out / "metrics.jsonl")
+    assert len(jsonl) == len(rows)
+    assert [float(r["t_reward"]) for r in rows] == [r["t_reward"] for r in jsonl]
+    for r in jsonl:
+        assert r["r_gap"] == pytest.approx(r["rl_reward"] - r["t_reward"], abs=1e-5)
+
+    events = list((out / "tb").rglob("events.out.tfevents.*"))
+    assert len({e.parent.name for e in events}) == 2
+
+    summary = json.loads((out / "summary.json").read_text())
+    for key in (
+        "t_reward_mean",
+        "t_reward_ci95",
+        "rl_reward_mean",
+        "r_gap_mean",
+        "convergence_episode",
+        "episodes",
+        "wall_s",
+        "params_sha256",
+    ):
+        assert key in summary, key
+    finals = [r["t_reward"] for r in jsonl if r["episode"] == 48]
+    assert summary["t_reward_mean"] == pytest.approx(np.mean(finals))
+    lo, hi = summary["t_reward_ci95"]
+    assert min(finals) - 1e-6 <= lo <= hi <= max(finals) + 1e-6
+    assert summary["episodes"] == 48 and len(summary["runs"]) == 2
+    assert summary["convergence_episode"] is None  # 4 points < the 10-point window
+
+    # the hash is of the final parameters, and the final checkpoint holds exactly them
+    plan, runs, history, _ = runner.load_run(out)
+    assert (
+        params_sha256(jax.device_get(plan.algo.parameters(runs.algo))) == summary["params_sha256"]
+    )
+    assert history[-1]["episode"] == 48
+
+    for rel in summary["plots"].values():
+        assert (out / rel).read_bytes()[:4] == b"\x89PNG"
+    assert set(summary["plots"].values()) == {"plots/curves.png", "plots/trajectory.png"}
+    report = (out / "report.md").read_text()
+    assert "| 10 | 2 |" in report and "plots/curves.png" in report
+    assert not [p for p in out.rglob("*") if ".tmp" in p.name]  # atomic writes left no temp
+
+
+def test_c_grid_runs_in_one_program(tmp_path):
+    out = tmp_path / "grid"
+    res = runner.train(ENV, out=out, episodes=16, **{**KW, "c": [0.0, 5.0], "seeds": 1})
+    assert [r["c"] for r in res.summary["runs"]] == [0.0, 5.0]
+    assert [e["c"] for e in res.summary["per_c"]] == [0.0, 5.0]
+    rows = read_metrics_jsonl(out / "metrics.jsonl")
+    c_k = {r["c"]: r["c_k"] for r in rows if r["episode"] == 16}
+    assert c_k[0.0] == 0.0 and c_k[5.0] > 0.0  # c = 0 disables the penalty
+    assert "| 0 | 1 |" in (out / "report.md").read_text()
+
+
+def test_eval_run_dir_writes_nothing(full):
+    before = sorted((p.relative_to(full.out), p.stat().st_mtime_ns) for p in full.out.rglob("*"))
+    res = runner.evaluate_run_dir(full.out, episodes=5)
+    after = sorted((p.relative_to(full.out), p.stat().st_mtime_ns) for p in full.out.rglob("*"))
+    assert before == after
+    assert res["episode"] == 48 and len(res["runs"]) == 2
+    assert res["t_reward_mean"] == pytest.approx(np.mean([r["t_reward"] for r in res["runs"]]))
+
+
+def test_progress_log_lines_when_not_a_terminal(full, tmp_path, capsys):
+    runner.train(ENV, out=tmp_path / "log", episodes=16, **{**KW, "progress": True})
+    err = capsys.readouterr().err
+    assert "[bicl] episode 0/16" in err and "[bicl] episode 16/16" in err
+
+
+# ---------------------------------------------------------------------------------------------
+# validation happens before anything is written
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        (dict(env="route/nope"), "unknown route preset"),
+        (dict(env="maze/1"), "unknown environment"),
+        (dict(algo="ppo"), "unknown algorithm"),
+        (dict(c=-1.0), "c must be >= 0"),
+        (dict(c=[1.0, 1.0]), "repeat"),
+        (dict(seeds=0), "seeds must be >= 1"),
+        (dict(episodes=0), "episodes must be >= 1"),
+        (dict(episodes=40), "multiple of eval_every"),
+        (dict(overrides={"n_robots": 0}), "n_robots"),
+        (dict(overrides={"v_max": 0}), "v_max"),
+        (dict(overrides={"beta": 1.5}), "beta"),
+        (dict(overrides={"wings": 2}), "unknown route parameter"),
+        (dict(config={"eval_every": 12}), "multiple of n_envs"),
+        (dict(config={"n_envs": 0}), "n_envs must be >= 1"),
+        (dict(config={"gamma": 1.5}), "gamma"),
+        (dict(config={"warmup": 10_000}), "warmup"),
+        (dict(config={"ddpg.actor_lr": "fast"}), "finite number"),
+        (dict(config={"ddpg.wings": 1}), "unknown --config key"),
+        (dict(config={"episodes": 5}), "own argument"),
+        (dict(config={"imitation.loss": "hinge"}), "invalid bicl configuration"),
+    ],
+)
+def test_bad_input_writes_nothing(tmp_path, kwargs, message):
+    out = tmp_path / "run"
+    args = {**KW, "episodes": 48, **kwargs}
+    if "config" in kwargs:
+        args["config"] = {**CONFIG, **kwargs["config"]}
+    env = args.pop("env", ENV)
+    with pytest.raises(BiclError, match=message) as info:
+        runner.train(env, out=out, **args)
+    assert "\n" not in str(info.value)
+    assert not out.exists()
+
+
+def test_non_empty_out_needs_force(full, tmp_path):
+    out = tmp_path / "busy"
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    (out / "summary.json").write_text("{}")  # a stale entry of an older run
+    with pytest.raises(BiclError, match="not empty"):
+        runner.train(ENV, out=out, episodes=16, **KW)
+    assert sorted(p.name for p in out.iterdir()) == ["notes.txt", "summary.json"]
+    res = runner.train(ENV, out=out, episodes=16, force=True, **KW)
+    assert (out / "notes.txt").read_text() == "mine"  # --force removes only run entries
+    assert json.loads((out / "summary.json").read_text())["episodes"] == 16
+    assert res.summary["episodes"] == 16
