@@ -233,9 +233,10 @@ def _num(name: str, value: Any) -> float:
 
 
 def _int(name: str, value: Any) -> int:
-    if isinstance(value, bool) or not float(_num(name, value)).is_integer():
+    out = _num(name, value)
+    if isinstance(value, bool) or not out.is_integer():
         raise InvalidParamError(f"{name} must be an integer, got {value!r}")
-    return int(value)
+    return int(out)  # int(value) would fail on strings such as "3.0"
 
 
 def make_route(**overrides: Any) -> RouteEnv:
