@@ -39,7 +39,9 @@ def _run(capsys, argv):
 
 
 def test_reference_json(capsys):
-    code, out, _ = _run(capsys, ["reference", "route/N3_M3", "--json", "--episodes", "3"])
+    # one robot keeps the exact optimum that `reference` also computes cheap
+    argv = ["reference", "route/N3_M3", "--set", "n_robots=1", "--json", "--episodes", "3"]
+    code, out, _ = _run(capsys, argv)
     assert code == 0
     lines = out.strip().splitlines()
     assert len(lines) == 1

@@ -49,7 +49,8 @@ def plot_route_layout(env: RouteEnv, path: str | Path, title: str | None = None)
         )
     if len(zones):
         ax.plot(grid, risk.sum(axis=1), color="black", lw=1, ls="--", label="total risk")
-    top = max(float(risk.sum(axis=1).max()) if len(zones) else 1.0, 1.0)
+    peak_total = float(risk.sum(axis=1).max()) if len(zones) else 0.0
+    top = peak_total if peak_total > 0 else 1.0
     # sensing radius: a robot (dot) at mid-route senses every robot within the bracket
     if p.comm_graph is None:
         r, mid, y0 = float(p.sensing_radius), length / 2, top * 1.12

@@ -88,7 +88,8 @@ def run(args) -> int:
             layout.add_row(str(j + 1), f"{a:g}", f"{d:g}", f"{b:g}", f"{peak:g}")
         console.print(layout)
         with console.status(f"{name}: reference teams and solver speed"):
-            ref = reference(env, jax.random.PRNGKey(args.seed), args.episodes)
+            ref = reference(env, jax.random.PRNGKey(args.seed), args.episodes, optimum=False)
+            ref.pop("optimum", None)  # not computed here: `bicl optimum` / `bicl reference`
             combos = exact_combinations(env)
             # batch 1024 unless the per-state enumeration is large (memory ~ batch * combos)
             batch = max(1, min(1024, (1 << 22) // combos))
