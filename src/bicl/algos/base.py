@@ -40,6 +40,8 @@ class TrainConfig:
     batch_size: int = struct.field(pytree_node=False, default=128)
     buffer_size: int = struct.field(pytree_node=False, default=20_000)
     warmup: int = struct.field(pytree_node=False, default=1_000)  # transitions before updates
+    # learner updates per lock-step env step; Algorithm 1 makes one per transition, i.e. n_envs
+    updates_per_step: int = struct.field(pytree_node=False, default=8)
 
 
 class Algorithm(abc.ABC):

@@ -139,6 +139,7 @@ class BiCL(Algorithm):
             learn,
             self.upper_losses + ("imitation_loss",),
             key,
+            self.train.updates_per_step,
         )
         metrics["c_k"] = self.c_k(state, hp)
         return new, metrics

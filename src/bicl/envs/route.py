@@ -344,6 +344,11 @@ def _scaled(zones: list[list[float]], factor: float) -> list[list[float]]:
     return [[a, d, b, peak * factor] for a, d, b, peak in zones]
 
 
+# Presets raise progress shaping to 1.0 (the authors' 0.2 is the library default): with 0.2,
+# 3 of 4 Bi-CL seeds on N3_M3 stayed at the start (-60) for 1000 episodes; with 1.0, 4 of 4 crossed.
+# Shaping is potential-based and only changes the training signal, never a reported return.
+_PRESET_COMMON: dict[str, Any] = dict(shaping_coef=1.0)
+
 ROUTE_PRESETS: dict[str, dict[str, Any]] = {
     "N3_M3": dict(n_robots=3, zones=_M3, sensing_radius=8.0),
     "N4_M4": dict(n_robots=4, zones=_M4, sensing_radius=8.0),
@@ -365,7 +370,7 @@ def _route_factory(preset: str | None, **overrides: Any) -> RouteEnv:
     if key not in ROUTE_PRESETS:
         names = ", ".join(f"route/{k}" for k in ROUTE_PRESETS)
         raise UnknownEnvError(f"unknown route preset {preset!r}; presets: {names}")
-    return make_route(**{**ROUTE_PRESETS[key], **overrides})
+    return make_route(**{**_PRESET_COMMON, **ROUTE_PRESETS[key], **overrides})
 
 
 def _route_names() -> list[str]:

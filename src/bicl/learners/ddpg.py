@@ -70,6 +70,9 @@ class DDPGConfig:
     noise_end: float = struct.field(pytree_node=False, default=0.05)
     noise_decay_episodes: int = struct.field(pytree_node=False, default=3000)
     grad_clip: float = struct.field(pytree_node=False, default=10.0)
+    # penalty on the actors' pre-activations (as in the MADDPG reference code): keeps tanh out
+    # of saturation, where the critic's gradient cannot move the actor any more
+    preact_reg: float = struct.field(pytree_node=False, default=1e-3)
 
 
 @struct.dataclass
@@ -155,10 +158,12 @@ class DDPG:
 
         def actor_loss(ap):
             def one(s, k):
-                return self.q(critic, s, self.codec.features(env, s, self.raw(ap, s), k))
+                raw = self.raw(ap, s)
+                q = self.q(critic, s, self.codec.features(env, s, raw, k))
+                return q, jnp.mean(raw**2)
 
-            q = jax.vmap(one)(batch["state"], jax.random.split(k_pol, B))
-            return -jnp.sum(w * q) / norm
+            q, reg = jax.vmap(one)(batch["state"], jax.random.split(k_pol, B))
+            return (-jnp.sum(w * q) + self.cfg.preact_reg * jnp.sum(w * reg)) / norm
 
         a_loss, a_grad = jax.value_and_grad(actor_loss)(ds.actor)
         a_upd, a_opt = self.actor_tx.update(a_grad, ds.actor_opt, ds.actor)

@@ -27,6 +27,7 @@ def offpolicy_iteration(
     learn: Callable[[Any, dict, jax.Array], tuple[Any, dict]],
     loss_names: tuple[str, ...],
     key: jax.Array,
+    updates_per_step: int = 1,
 ) -> tuple[Any, dict]:
     """Run one batch of episodes with per-step learning.
 
@@ -36,6 +37,7 @@ def offpolicy_iteration(
             is stored in the transition (e.g. critic features, option indices, ``y*``).
         learn: ``(state, batch, key) -> (state, losses)`` on a sampled batch.
         loss_names: keys of ``losses`` (for zero-initialised accumulators).
+        updates_per_step: learner updates after each lock-step env step (each on a fresh batch).
     """
     k_reset, k_loop = jax.random.split(key)
     s0 = jax.vmap(env.reset)(jax.random.split(k_reset, n_envs))
@@ -65,8 +67,15 @@ def offpolicy_iteration(
         st = st.replace(buffer=buffer.add(st.buffer, transition))
 
         def do_learn(st_):
-            batch = buffer.sample(st_.buffer, k_learn).experience
-            return learn(st_, batch, k_learn)
+            def one(carry, k_u):
+                st_u, acc = carry
+                k_s, k_l = jax.random.split(k_u)
+                st_u, ls = learn(st_u, buffer.sample(st_u.buffer, k_s).experience, k_l)
+                return (st_u, {n: acc[n] + ls[n] / updates_per_step for n in loss_names}), None
+
+            keys = jax.random.split(k_learn, updates_per_step)
+            (st_, losses), _ = jax.lax.scan(one, (st_, zeros), keys)
+            return st_, losses
 
         def skip(st_):
             return st_, zeros
