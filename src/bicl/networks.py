@@ -53,9 +53,7 @@ class QMixer(nn.Module):
 
     @nn.compact
     def __call__(self, q: jax.Array, state: jax.Array) -> jax.Array:
-        w1 = jnp.abs(nn.Dense(self.n_agents * self.embed)(state)).reshape(
-            self.n_agents, self.embed
-        )
+        w1 = jnp.abs(nn.Dense(self.n_agents * self.embed)(state)).reshape(self.n_agents, self.embed)
         b1 = nn.Dense(self.embed)(state)
         w2 = jnp.abs(MLP((self.embed,), self.embed)(state))
         b2 = MLP((self.embed,), 1)(state)[0]

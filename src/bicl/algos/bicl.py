@@ -19,8 +19,8 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from bicl.alignment import penalty_schedule
 from bicl.algos.base import Algorithm, HParams, TrainConfig
+from bicl.alignment import penalty_schedule
 from bicl.envs.protocol import ContinuousMoves, Environment
 from bicl.learners.ddpg import DDPG, DDPGConfig, VelocityCodec
 from bicl.learners.imitation import Imitation, ImitationConfig

@@ -92,7 +92,9 @@ class DDPG:
         self.env, self.codec, self.cfg, self.gamma = env, codec, cfg, gamma
         self.actor = PerRobot(MLP(cfg.hidden, codec.raw_dim, out_scale=0.1), env.n_robots)
         self.critic = MLP(cfg.hidden, 1)
-        self.actor_tx = optax.chain(optax.clip_by_global_norm(cfg.grad_clip), optax.adam(cfg.actor_lr))
+        self.actor_tx = optax.chain(
+            optax.clip_by_global_norm(cfg.grad_clip), optax.adam(cfg.actor_lr)
+        )
         self.critic_tx = optax.chain(
             optax.clip_by_global_norm(cfg.grad_clip), optax.adam(cfg.critic_lr)
         )
@@ -122,7 +124,9 @@ class DDPG:
 
     def explore(self, ds: DDPGState, state, key, episode):
         """Exploratory action of one env state: ``((x, y or None), features)``."""
-        return self.codec.explore(self.env, state, self.raw(ds.actor, state), key, self.noise(episode))
+        return self.codec.explore(
+            self.env, state, self.raw(ds.actor, state), key, self.noise(episode)
+        )
 
     def greedy(self, ds: DDPGState, state):
         return self.codec.greedy(self.env, state, self.raw(ds.actor, state))

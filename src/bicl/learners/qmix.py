@@ -115,7 +115,7 @@ class QMIX:
     def q_tot(self, params, state, a) -> jax.Array:
         u = self.utilities(params["agent"], state)
         chosen = jnp.take_along_axis(u, a[:, None], axis=1)[:, 0]
-        return self.mixer.apply(params["mixer"], chosen, self.env.state_vector(state))[0]
+        return self.mixer.apply(params["mixer"], chosen, self.env.state_vector(state))
 
     def update(self, qs: QMIXState, batch: dict, key: jax.Array):
         """One TD step (double-Q targets) on a batch with keys ``state, option, reward,
