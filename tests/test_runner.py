@@ -13,6 +13,7 @@ import json
 import os
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -244,7 +245,9 @@ def test_run_directory_contents(full):
         assert (out / rel).read_bytes()[:4] == b"\x89PNG"
     assert set(summary["plots"].values()) == {"plots/curves.png", "plots/trajectory.png"}
     report = (out / "report.md").read_text()
-    assert "| 10 | 2 |" in report and "plots/curves.png" in report
+    t_mean, (lo, hi) = summary["t_reward_mean"], summary["t_reward_ci95"]
+    assert f"| 10 | 2 | {t_mean:.2f} | [{lo:.2f}, {hi:.2f}] |" in report
+    assert "plots/curves.png" in report
     assert not [p for p in out.rglob("*") if ".tmp" in p.name]  # atomic writes left no temp
 
 
@@ -327,3 +330,39 @@ def test_non_empty_out_needs_force(full, tmp_path):
     assert (out / "notes.txt").read_text() == "mine"  # --force removes only run entries
     assert json.loads((out / "summary.json").read_text())["episodes"] == 16
     assert res.summary["episodes"] == 16
+
+
+# ---------------------------------------------------------------------------------------------
+# plots of executions (a random team: no training needed)
+
+
+def _random_rollout(env):
+    from bicl.evaluation import rollout
+
+    def act(state, key):
+        k_x, k_y = jax.random.split(key)
+        space = env.move_space
+        if hasattr(space, "low"):
+            x = jax.random.uniform(k_x, (env.n_robots,), minval=0.0, maxval=space.high)
+        else:
+            x = jax.random.categorical(k_x, jnp.where(env.move_mask(state), 0.0, -1e9))
+        y = jax.random.categorical(k_y, jnp.where(env.guard_mask(state, x), 0.0, -1e9))
+        return x, y
+
+    return jax.device_get(jax.jit(lambda k: rollout(env, act, k))(jax.random.PRNGKey(3)))
+
+
+def test_execution_plots(tmp_path):
+    import bicl
+    from bicl.plots import plot_graph_execution, plot_route_trajectory, plot_training_curves
+
+    route = bicl.make(ENV, max_steps=20)
+    png = plot_route_trajectory(route, _random_rollout(route), tmp_path / "route.png")
+    assert png.read_bytes()[:4] == b"\x89PNG"
+    graph = bicl.make("graph/sparse_3_5/0")
+    png = plot_graph_execution(graph, _random_rollout(graph), tmp_path / "graph.png")
+    assert png.read_bytes()[:4] == b"\x89PNG"
+    ep = np.arange(0, 100, 10)
+    curves = np.cumsum(np.ones((10, 4)), axis=0)
+    png = plot_training_curves(ep, curves, curves - 1, [0, 0, 5, 5], tmp_path / "curves.png")
+    assert png.read_bytes()[:4] == b"\x89PNG"

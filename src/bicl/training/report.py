@@ -105,7 +105,7 @@ def _fmt(v: float | None, digits: int = 2) -> str:
 
 
 def table_rows(summary: dict) -> list[list[str]]:
-    """Rows ``c, seeds, T-Reward mean [CI], RL-Reward, R-Gap, convergence`` of the summary."""
+    """Rows ``c, seeds, T-Reward mean, its 95% CI, RL-Reward, R-Gap, convergence episode``."""
     rows = []
     for e in summary["per_c"]:
         lo, hi = e["t_reward_ci95"]
@@ -114,16 +114,17 @@ def table_rows(summary: dict) -> list[list[str]]:
             [
                 f"{e['c']:g}",
                 str(e["seeds"]),
-                f"{_fmt(e['t_reward_mean'])} [{_fmt(lo)}, {_fmt(hi)}]",
+                _fmt(e["t_reward_mean"]),
+                f"[{_fmt(lo)}, {_fmt(hi)}]",
                 _fmt(e["rl_reward_mean"]),
                 _fmt(e["r_gap_mean"]),
-                "not converged" if conv is None else str(conv),
+                "not yet" if conv is None else f"episode {conv}",
             ]
         )
     return rows
 
 
-HEADERS = ("c", "seeds", "T-Reward mean [95% CI]", "RL-Reward", "R-Gap", "convergence episode")
+HEADERS = ("c", "seeds", "T-Reward", "95% CI", "RL-Reward", "R-Gap", "converged at")
 
 
 def report_markdown(summary: dict, config: dict) -> str:
@@ -173,7 +174,7 @@ def rich_table(summary: dict):
         title_justify="left",
     )
     for h in HEADERS:
-        table.add_column(h, justify="right")
+        table.add_column(h, justify="right", no_wrap=True)
     for row in table_rows(summary):
         table.add_row(*row)
     return table
