@@ -58,6 +58,9 @@ def test_bench_env_small_run():
     r = bench_env(env, batch=32, steps=20, reps=2, ref_time=0.05)
     assert r["jax_steps_per_s"] > 0 and r["reference_steps_per_s"] > 0
     assert r["ratio"] == pytest.approx(r["jax_steps_per_s"] / r["reference_steps_per_s"])
+    assert r["cpu_ratio"] == pytest.approx(
+        r["jax_steps_per_cpu_s"] / r["reference_steps_per_cpu_s"]
+    )
     with pytest.raises(BiclError):
         bench_env(env, batch=0)
 

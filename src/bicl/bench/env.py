@@ -47,7 +47,9 @@ class NumpyRouteEnv(gym.Env):
         self.max_steps = p.max_steps
         self.zones = [tuple(float(v) for v in z) for z in np.asarray(p.zones)]
         m = len(self.zones)
-        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (self.n, 2 + 2 * self.n))
+        self.observation_space = gym.spaces.Box(
+            -np.inf, np.inf, (self.n, 2 + 2 * self.n), np.float32
+        )
         self.action_space = gym.spaces.Tuple(
             (
                 gym.spaces.Box(-self.v_max, self.v_max, (self.n,)),
@@ -75,7 +77,7 @@ class NumpyRouteEnv(gym.Env):
         self.t = 0
         return self._observe(), {}
 
-    def _observe(self) -> list[list[float]]:
+    def _observe(self) -> np.ndarray:
         obs = []
         for i in range(self.n):
             row = [self.pos[i] / self.length, 1.0 if self.pos[i] >= self.length else 0.0]
@@ -88,7 +90,7 @@ class NumpyRouteEnv(gym.Env):
                 seen.append(self.pos[j] / self.length if sees else 0.0)
                 mask.append(1.0 if sees else 0.0)
             obs.append(row + seen + mask)
-        return obs
+        return np.asarray(obs, np.float32)  # what the Box observation space holds
 
     def step(self, action):
         velocities, guards = action
@@ -117,10 +119,15 @@ class NumpyRouteEnv(gym.Env):
         return self._observe(), reward, terminated, truncated, {}
 
 
-def _reference_loop(ref: NumpyRouteEnv, rng: np.random.Generator, min_time: float) -> float:
-    """Step ``ref`` with random actions for at least ``min_time`` seconds; return steps/s."""
+def _reference_loop(
+    ref: NumpyRouteEnv, rng: np.random.Generator, min_time: float
+) -> tuple[int, float, float]:
+    """Step ``ref`` with random actions for at least ``min_time`` seconds.
+
+    Returns ``(steps, wall seconds, CPU seconds of this process)``.
+    """
     n, y = ref.n, len(ref.zones) + 1
-    steps, start = 0, time.perf_counter()
+    steps, start, cpu = 0, time.perf_counter(), time.process_time()
     while True:
         for _ in range(100):
             v = rng.uniform(-ref.v_max, ref.v_max, n).tolist()
@@ -131,7 +138,7 @@ def _reference_loop(ref: NumpyRouteEnv, rng: np.random.Generator, min_time: floa
         steps += 100
         elapsed = time.perf_counter() - start
         if elapsed >= min_time:
-            return steps / elapsed
+            return steps, elapsed, time.process_time() - cpu
 
 
 def _fast_path(env: Environment) -> bool:
@@ -210,7 +217,10 @@ def bench_env(
 
     Repetitions alternate between the two sides (one jitted call of ``batch * steps`` steps,
     then ``ref_time`` seconds of the reference loop) so that load from other processes hits
-    both alike; each rate is the median over ``reps``. The reference exists for route tasks.
+    both alike; each rate is the median over ``reps``. Besides wall-clock rates (the headline
+    numbers) we report rates per CPU-second of this process (``*_per_cpu_s``, ``cpu_ratio``),
+    which stay meaningful on a machine shared with other work. Route tasks only (the reference
+    is the route task).
     """
     if not isinstance(env, RouteEnv):
         raise BiclError("bench env: the NumPy reference exists for route tasks only")
@@ -225,20 +235,26 @@ def bench_env(
     ref.reset()
     rng = np.random.default_rng(seed + 1)
     _reference_loop(ref, rng, 0.05)  # warm-up
-    jax_rates, ref_rates = [], []
+    jax_wall, jax_cpu, ref_wall, ref_cpu = [], [], [], []
     for r in range(reps):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         states, check = run(states, first, jax.random.fold_in(key, r + 1))
         jax.block_until_ready((states, check))
-        jax_rates.append(batch * steps / (time.perf_counter() - t0))
-        ref_rates.append(_reference_loop(ref, rng, ref_time))
+        jax_wall.append(batch * steps / (time.perf_counter() - t0))
+        jax_cpu.append(batch * steps / max(time.process_time() - c0, 1e-9))
+        n_ref, wall, cpu = _reference_loop(ref, rng, ref_time)
+        ref_wall.append(n_ref / wall)
+        ref_cpu.append(n_ref / max(cpu, 1e-9))
     if not math.isfinite(float(check)):
         raise RuntimeError("non-finite checksum in the environment benchmark")
-    jax_rate, ref_rate = float(np.median(jax_rates)), float(np.median(ref_rates))
+    med = lambda v: float(np.median(v))
     return {
-        "jax_steps_per_s": jax_rate,
-        "reference_steps_per_s": ref_rate,
-        "ratio": jax_rate / ref_rate,
+        "jax_steps_per_s": med(jax_wall),
+        "reference_steps_per_s": med(ref_wall),
+        "ratio": med(jax_wall) / med(ref_wall),
+        "jax_steps_per_cpu_s": med(jax_cpu),
+        "reference_steps_per_cpu_s": med(ref_cpu),
+        "cpu_ratio": med(jax_cpu) / med(ref_cpu),
         "batch": batch,
         "steps": steps,
         "reps": reps,

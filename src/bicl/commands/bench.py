@@ -44,6 +44,7 @@ def _env_rows(r: dict) -> list[tuple[str, str]]:
         (f"bicl, jitted, batch {r['batch']}", f"{r['jax_steps_per_s']:,.0f} steps/s"),
         ("Python/NumPy reference, one env", f"{r['reference_steps_per_s']:,.0f} steps/s"),
         ("ratio", f"{r['ratio']:.1f}x"),
+        ("ratio per CPU-second (robust to other load)", f"{r['cpu_ratio']:.1f}x"),
     ]
 
 
