@@ -79,16 +79,18 @@ def sample_states(env: Environment, key: jax.Array, batch: int):
     return jax.jit(jax.vmap(one))(jax.random.split(key, batch))
 
 
-def _rate(fn, args, batch: int, reps: int) -> tuple[float, jax.Array]:
+def _rate(fn, args, batch: int, reps: int) -> tuple[float, float, jax.Array]:
+    """``(solves per wall second, solves per CPU second, last output)``, medians over reps."""
     out = fn(*args)  # warm-up: compile
     jax.block_until_ready(out)
-    times = []
+    wall, cpu = [], []
     for _ in range(reps):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         out = fn(*args)
         jax.block_until_ready(out)
-        times.append(time.perf_counter() - t0)
-    return batch / float(np.median(times)), out
+        wall.append(time.perf_counter() - t0)
+        cpu.append(max(time.process_time() - c0, 1e-9))
+    return batch / float(np.median(wall)), batch / float(np.median(cpu)), out
 
 
 def bench_solver(
@@ -96,18 +98,20 @@ def bench_solver(
 ) -> dict[str, float]:
     """Solves/s of exact ``solve_guards`` (and of the plain enumeration), one batch of states.
 
-    Also reports ``max_abs_value_diff`` between the two optimal values (0 up to rounding).
+    Also reports ``max_abs_value_diff`` between the two optimal values (0 up to rounding) and
+    rates per CPU-second of this process (``*_per_cpu_s``), meaningful on a shared machine.
     """
     if batch < 1 or reps < 1:
         raise BiclError("bench solver: --batch and --reps must be >= 1")
     states, xs = sample_states(env, jax.random.PRNGKey(seed), batch)
     exact = jax.jit(jax.vmap(lambda s, x: solve_guards(env, s, x, return_value=True)))
-    rate, (_, value) = _rate(exact, (states, xs), batch, reps)
-    out: dict[str, float] = {"solves_per_s": rate, "batch": batch}
+    rate, cpu_rate, (_, value) = _rate(exact, (states, xs), batch, reps)
+    out: dict[str, float] = {"solves_per_s": rate, "solves_per_cpu_s": cpu_rate, "batch": batch}
     if reference:
         plain = jax.jit(jax.vmap(lambda s, x: enumerate_guards(env, s, x)))
-        ref_rate, (_, ref_value) = _rate(plain, (states, xs), batch, max(1, reps // 2))
+        ref_rate, ref_cpu, (_, ref_value) = _rate(plain, (states, xs), batch, max(1, reps // 2))
         out["reference_solves_per_s"] = ref_rate
         out["ratio"] = rate / ref_rate
+        out["reference_solves_per_cpu_s"] = ref_cpu
         out["max_abs_value_diff"] = float(jnp.max(jnp.abs(value - ref_value)))
     return out

@@ -63,7 +63,10 @@ def _solver_run(env, args) -> dict:
 
 
 def _solver_rows(r: dict) -> list[tuple[str, str]]:
-    rows = [(f"exact solve_guards, batch {r['batch']}", f"{r['solves_per_s']:,.0f} solves/s")]
+    rows = [
+        (f"exact solve_guards, batch {r['batch']}", f"{r['solves_per_s']:,.0f} solves/s"),
+        ("  per CPU-second", f"{r['solves_per_cpu_s']:,.0f} solves/s"),
+    ]
     if "reference_solves_per_s" in r:
         rows += [
             (
