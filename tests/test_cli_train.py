@@ -17,6 +17,7 @@ from bicl.training import runner
 TINY = [
     "--set", "max_steps=15",
     *[arg for k, v in CONFIG.items() for arg in ("--config", f"{k}={v}")],
+    "--config", "reference=false",
     "--no-progress",
 ]  # fmt: skip
 
@@ -131,7 +132,7 @@ def test_train_eval_resume_end_to_end(tmp_path, capsys):
     # the CLI maps its flags exactly like the API: same arguments, same parameters
     api = runner.train(
         ENV, out=tmp_path / "api", c=10.0, seeds=2, episodes=48, overrides={"max_steps": 15},
-        config=CONFIG, progress=False,
+        config={**CONFIG, "reference": False}, progress=False,
     )  # fmt: skip
     assert summary["params_sha256"] == api.params_sha256
 

@@ -32,7 +32,11 @@ CONFIG = {
     "buffer_size": 256,
     "warmup": 32,
 }
-KW = dict(c=10.0, seeds=2, seed=0, overrides=OVERRIDES, config=CONFIG, progress=False)
+# the reference teams cost a compile of their own: only the `full` run computes them
+KW = dict(
+    c=10.0, seeds=2, seed=0, overrides=OVERRIDES, config={**CONFIG, "reference": False},
+    progress=False,
+)  # fmt: skip
 
 
 @pytest.fixture(scope="session", autouse=True)
@@ -55,7 +59,7 @@ def compile_cache(tmp_path_factory):
 def full(tmp_path_factory):
     """An uninterrupted 48-episode run."""
     out = tmp_path_factory.mktemp("full") / "run"
-    return runner.train(ENV, out=out, episodes=48, **KW)
+    return runner.train(ENV, out=out, episodes=48, **{**KW, "config": CONFIG})
 
 
 def _rows_without_wall(rows):
@@ -248,6 +252,12 @@ def test_run_directory_contents(full):
     t_mean, (lo, hi) = summary["t_reward_mean"], summary["t_reward_ci95"]
     assert f"| 10 | 2 | {t_mean:.2f} | [{lo:.2f}, {hi:.2f}] |" in report
     assert "plots/curves.png" in report
+    ref = summary["reference"]
+    assert ref["episodes"] == CONFIG["eval_episodes"] and ref["naive"] > ref["random"]
+    assert (
+        f"naive team (all robots at the best constant speed, greedy guards) **{ref['naive']:.2f}**"
+        in report
+    )
     assert not [p for p in out.rglob("*") if ".tmp" in p.name]  # atomic writes left no temp
 
 
@@ -304,13 +314,15 @@ def test_progress_log_lines_when_not_a_terminal(full, tmp_path, capsys):
         (dict(config={"ddpg.wings": 1}), "unknown --config key"),
         (dict(config={"episodes": 5}), "own argument"),
         (dict(config={"imitation.loss": "hinge"}), "invalid bicl configuration"),
+        (dict(config={"reference": "yes"}), "true or false"),
+        (dict(config={"checkpoint_every": 0}), "checkpoint_every must be >= 1"),
     ],
 )
 def test_bad_input_writes_nothing(tmp_path, kwargs, message):
     out = tmp_path / "run"
     args = {**KW, "episodes": 48, **kwargs}
     if "config" in kwargs:
-        args["config"] = {**CONFIG, **kwargs["config"]}
+        args["config"] = {**KW["config"], **kwargs["config"]}
     env = args.pop("env", ENV)
     with pytest.raises(BiclError, match=message) as info:
         runner.train(env, out=out, **args)

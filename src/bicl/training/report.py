@@ -61,6 +61,7 @@ def summarize(
     wall_s: float,
     sha256: str,
     plots: dict[str, str] | None = None,
+    reference: dict | None = None,
 ) -> dict:
     """The ``summary.json`` content from the metrics history and the runs' (seed, c)."""
     episodes = np.asarray([point["episode"] for point in history])
@@ -96,6 +97,7 @@ def summarize(
         "params_sha256": sha256,
         "per_c": per_c,
         "runs": runs,
+        "reference": reference,
         "plots": dict(plots or {}),
     }
 
@@ -147,6 +149,18 @@ def report_markdown(summary: dict, config: dict) -> str:
         "|" + "|".join("---:" for _ in HEADERS) + "|",
     ]
     lines += ["| " + " | ".join(row) + " |" for row in table_rows(summary)]
+    ref = summary.get("reference")
+    if ref:
+        lines += [
+            "",
+            f"Reference teams on the same environment ({ref['episodes']} episodes, "
+            "`bicl reference`): naive team (all robots at the best constant speed, greedy "
+            f"guards) **{ref['naive']:.2f}**, random team **{ref['random']:.2f}**. "
+            + " ".join(
+                f"c={e['c']:g}: T-Reward {e['t_reward_mean'] - ref['naive']:+.2f} vs naive."
+                for e in summary["per_c"]
+            ),
+        ]
     lines += ["", f"`params_sha256`: `{summary['params_sha256']}`", ""]
     if summary["plots"]:
         lines += ["## Plots", ""]
@@ -177,6 +191,10 @@ def rich_table(summary: dict):
         table.add_column(h, justify="right", no_wrap=True)
     for row in table_rows(summary):
         table.add_row(*row)
+    ref = summary.get("reference")
+    if ref:
+        table.caption = f"reference teams: naive {ref['naive']:.2f}, random {ref['random']:.2f}"
+        table.caption_justify = "left"
     return table
 
 

@@ -29,7 +29,11 @@ from typing import Any
 from bicl.errors import BiclError
 
 #: defaults of the runner's own settings (``config=`` keys next to TrainConfig and HParams)
-RUNNER_DEFAULTS: dict[str, int] = {"checkpoint_every": 5, "keep_checkpoints": 2}
+RUNNER_DEFAULTS: dict[str, int | bool] = {
+    "checkpoint_every": 5,  # evaluation points between checkpoints
+    "keep_checkpoints": 2,
+    "reference": True,  # compare with the naive and random teams (bicl.reference) at the end
+}
 #: the HParams fields ``config=`` may set (``c`` has its own argument)
 HPARAM_KEYS: tuple[str, ...] = ("penalty_rate", "h")
 
@@ -72,6 +76,7 @@ class Plan:
     h: float
     checkpoint_every: int
     keep_checkpoints: int
+    reference: bool
     config_overrides: dict
 
     @property
@@ -315,7 +320,12 @@ def resolve(
         elif key in HPARAM_KEYS:
             hp_values[key] = _coerce(key, value, float(hp_values[key]))
         elif key in RUNNER_DEFAULTS:
-            runner[key] = _check_int(key, value, 1)
+            default = RUNNER_DEFAULTS[key]
+            runner[key] = (
+                _coerce(key, value, default)
+                if isinstance(default, bool)
+                else _check_int(key, value, 1)
+            )
         else:
             try:
                 cfg = _set_dotted(cfg, key, value)
@@ -351,6 +361,7 @@ def resolve(
         h=float(hp_values["h"]),
         checkpoint_every=runner["checkpoint_every"],
         keep_checkpoints=runner["keep_checkpoints"],
+        reference=runner["reference"],
         config_overrides=config,
     )
 
@@ -400,6 +411,7 @@ def plan_config(plan: Plan) -> dict:
             "runner": {
                 "checkpoint_every": plan.checkpoint_every,
                 "keep_checkpoints": plan.keep_checkpoints,
+                "reference": plan.reference,
             },
             "config_overrides": plan.config_overrides,
         }
@@ -694,6 +706,25 @@ def _tb_values(point: dict, n_runs: int) -> list[dict]:
     return [{k: v[r] for k, v in point["metrics"].items()} for r in range(n_runs)]
 
 
+def _reference(plan: Plan) -> dict | None:
+    """Naive and random team returns on the run's environment (``bicl.reference``), over
+    ``eval_episodes`` episodes; None when disabled or the task has no naive-team hooks."""
+    import jax
+
+    if not plan.reference or not hasattr(plan.env, "naive_moves"):
+        return None
+    from bicl.reference import reference
+
+    n = plan.train.eval_episodes
+    refs = reference(plan.env, jax.random.PRNGKey(plan.seed), n, optimum=False)
+    return {
+        "naive": float(refs["naive"]),
+        "naive_option": int(refs["naive_option"]),
+        "random": float(refs["random"]),
+        "episodes": n,
+    }
+
+
 def _finish(plan: Plan, out: Path, runs: Any, history: list[dict], config: dict) -> Results:
     """Hash the parameters, draw the plots, write summary.json and report.md."""
     import jax
@@ -704,6 +735,7 @@ def _finish(plan: Plan, out: Path, runs: Any, history: list[dict], config: dict)
     from bicl.training.rundir import atomic_write_json
 
     sha = report.params_sha256(jax.device_get(plan.algo.parameters(runs.algo)))
+    refs = _reference(plan)
     drawn = {}
     rl, t = report.curves(history, "rl_reward"), report.curves(history, "t_reward")
     episodes = np.asarray([p["episode"] for p in history])
@@ -715,6 +747,8 @@ def _finish(plan: Plan, out: Path, runs: Any, history: list[dict], config: dict)
         cs,
         out / "plots" / "curves.png",
         title=f"{plan.algo_name} on {plan.env_name}: RL-Reward (solid), T-Reward (dashed)",
+        # the random team is usually far below and would flatten the curves: report.md has it
+        references=None if refs is None else {"naive team": refs["naive"]},
     )
     drawn["Learning curves"] = "plots/curves.png"
     first = jax.tree.map(lambda a: np.asarray(a)[0], jax.device_get(runs.algo))
@@ -751,6 +785,7 @@ def _finish(plan: Plan, out: Path, runs: Any, history: list[dict], config: dict)
         wall_s=history[-1]["wall_s"],
         sha256=sha,
         plots=drawn,
+        reference=refs,
     )
     atomic_write_json(out / "summary.json", summary)
     report.write_report(out, summary, config)
