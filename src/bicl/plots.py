@@ -119,12 +119,14 @@ def plot_training_curves(
     c_of_run,
     path: str | Path,
     title: str | None = None,
+    references: dict[str, float] | None = None,
 ) -> Path:
     """RL-Reward (solid) and T-Reward (dashed) against the training episode, one colour per
     ``c``: the seed mean, with the seeds' min-max range of T-Reward shaded.
 
     ``rl_reward`` and ``t_reward`` are ``[P, R]`` (evaluation points x runs), ``c_of_run`` is
-    ``[R]``.
+    ``[R]``; ``references`` (label -> return, e.g. the naive team) are drawn as grey
+    horizontal lines.
     """
     ep = np.asarray(episodes)
     rl, t = np.asarray(rl_reward, np.float64), np.asarray(t_reward, np.float64)
@@ -142,6 +144,8 @@ def plot_training_curves(
             ax.fill_between(
                 ep, t[:, sel].min(axis=1), t[:, sel].max(axis=1), color=colour, alpha=0.12, lw=0
             )
+    for k, (label, value) in enumerate((references or {}).items()):
+        ax.axhline(value, color="dimgray", lw=1, ls=(0, (1, 1 + k)), label=f"{label} {value:.2f}")
     ax.set_xlabel("training episode")
     ax.set_ylabel("return (undiscounted, unshaped)")
     seeds = int(len(cs) // max(1, len(values)))
@@ -204,9 +208,14 @@ def plot_route_trajectory(
         cols = [_GUARD_NONE_COLOUR if g == 0 else colors[(g - 1) % len(colors)] for g in y[:, i]]
         width = 1.5 + 2.5 * (n - 1 - i) / max(1, n - 1)
         ax.add_collection(LineCollection(segs, colors=cols, linewidths=width, capstyle="round"))
+    # one label per distinct final position (robots that arrive together share it)
+    ends: dict[float, list[str]] = {}
+    for i in range(n):
+        ends.setdefault(round(float(pos[-1, i]), 1), []).append(f"r{i + 1}")
+    for end, names in ends.items():
         ax.annotate(
-            f"r{i + 1}",
-            (length, pos[-1, i]),
+            ",".join(names),
+            (length, end),
             xytext=(3, 0),
             textcoords="offset points",
             fontsize=7,
