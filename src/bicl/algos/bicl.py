@@ -27,7 +27,7 @@ from bicl.learners.imitation import Imitation, ImitationConfig
 from bicl.learners.qmix import QMIX, MoveCodec, QMIXConfig
 from bicl.replay import make_replay
 from bicl.solvers.lower_level import solve_guards
-from bicl.training.offpolicy import offpolicy_iteration
+from bicl.training.offpolicy import OffPolicyLoop
 
 
 @struct.dataclass
@@ -116,7 +116,7 @@ class BiCL(Algorithm):
         probs = self.eta.probs(state.eta.params, env_state, x)
         return solve_guards(self.env, env_state, x, probs, self.c_k(state, hp))
 
-    def iteration(self, state: BiCLState, hp: HParams, key: jax.Array):
+    def _loop(self, hp: HParams) -> OffPolicyLoop:
         def act(st, env_state, k):
             (x, _), extra = self.upper.explore(st.upper, env_state, k, st.episode)
             y = self._lower_level(st, hp, env_state, x)
@@ -129,18 +129,14 @@ class BiCL(Algorithm):
             )
             return st.replace(upper=upper, eta=eta), {**losses, "imitation_loss": eta_loss}
 
-        new, metrics = offpolicy_iteration(
-            self.env,
-            self.train.n_envs,
-            self.train.gamma,
-            self.buffer,
-            state,
-            act,
-            learn,
-            self.upper_losses + ("imitation_loss",),
-            key,
-            self.train.updates_per_step,
+        t = self.train
+        names = self.upper_losses + ("imitation_loss",)
+        return OffPolicyLoop(
+            self.env, t.n_envs, t.gamma, self.buffer, act, learn, names, t.updates_per_step
         )
+
+    def iteration(self, state: BiCLState, hp: HParams, key: jax.Array):
+        new, metrics = self._loop(hp)(state, key)
         metrics["c_k"] = self.c_k(state, hp)
         return new, metrics
 

@@ -1,0 +1,145 @@
+"""Bi-CL algorithm: lower-level wiring, imitation learning, QMIX mixer, and learning itself."""
+
+from __future__ import annotations
+
+import itertools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import bicl
+from bicl.algos.base import HParams, TrainConfig
+from bicl.algos.bicl import BiCL
+from bicl.envs.route import RouteState
+from bicl.learners.imitation import Imitation, ImitationConfig
+from bicl.networks import QMixer
+from bicl.training.trainer import init_runs, make_chunk, stack_hparams
+
+
+def _random_route_states(env, key, count):
+    k1, k2 = jax.random.split(key)
+    pos = jax.random.uniform(k1, (count, env.n_robots)) * env.params.length
+    x = jax.random.uniform(k2, (count, env.n_robots), minval=-3.0, maxval=3.0)
+    return RouteState(pos=pos, t=jnp.zeros((count,), jnp.int32)), x
+
+
+def _brute_force(env, state, x, probs, c):
+    """Plain loop over every joint guard: best value of U - c * sum 2 (1 - p)."""
+    mask = np.asarray(env.guard_mask(state, x))
+    best = -np.inf
+    for y in itertools.product(range(env.n_guards), repeat=env.n_robots):
+        if not all(mask[i, g] for i, g in enumerate(y)):
+            continue
+        val = float(env.utility(state, x, jnp.asarray(y)))
+        if probs is not None:
+            val -= c * sum(2.0 * (1.0 - float(probs[i, g])) for i, g in enumerate(y))
+        best = max(best, val)
+    return best
+
+
+@pytest.fixture(scope="module")
+def route_algo():
+    env = bicl.make("route/N3_M3")
+    return BiCL(env, TrainConfig(n_envs=4, batch_size=32, buffer_size=512, warmup=64))
+
+
+def test_zero_penalty_gives_unpenalised_argmax(route_algo):
+    """c = 0: y* maximises U alone, whatever eta says."""
+    algo, env = route_algo, route_algo.env
+    st = algo.init(jax.random.PRNGKey(0), HParams(c=0.0))
+    states, xs = _random_route_states(env, jax.random.PRNGKey(1), 12)
+    for i in range(12):
+        s = jax.tree.map(lambda a, i=i: a[i], states)
+        y = algo._lower_level(st, HParams(c=0.0), s, xs[i])
+        got = float(env.utility(s, xs[i], y))
+        assert got == pytest.approx(_brute_force(env, s, xs[i], None, 0.0), abs=1e-5)
+
+
+def test_penalty_uses_schedule_and_eta(route_algo):
+    """After the schedule's midpoint with a large c, y* follows eta's (feasible) choice."""
+    algo, env = route_algo, route_algo.env
+    hp = HParams(c=1000.0, penalty_rate=1.0, h=0.0)
+    st = algo.init(jax.random.PRNGKey(0), hp).replace(episode=jnp.asarray(50, jnp.int32))
+    assert float(algo.c_k(st, hp)) == pytest.approx(1000.0, rel=1e-6)
+    states, xs = _random_route_states(env, jax.random.PRNGKey(2), 20)
+    for i in range(20):
+        s = jax.tree.map(lambda a, i=i: a[i], states)
+        probs = algo.eta.probs(st.eta.params, s, xs[i])
+        y = algo._lower_level(st, hp, s, xs[i])
+        # with this penalty the optimum is eta's mode, up to eta's near-ties
+        obj_y = float(env.utility(s, xs[i], y)) - 1000.0 * float(
+            jnp.sum(2 * (1 - probs[jnp.arange(env.n_robots), y]))
+        )
+        assert obj_y == pytest.approx(_brute_force(env, s, xs[i], probs, 1000.0), abs=1e-2)
+        assert np.all(np.asarray(env.guard_mask(s, xs[i]))[np.arange(env.n_robots), y])
+
+
+def test_imitation_loss_decreases_on_fixed_batch():
+    env = bicl.make("route/N3_M3")
+    eta = Imitation(env, ImitationConfig())
+    st = eta.init(jax.random.PRNGKey(0))
+    states, xs = _random_route_states(env, jax.random.PRNGKey(3), 256)
+    y_star = jax.vmap(lambda s, x: bicl.solve_guards(env, s, x))(states, xs)
+    valid = jnp.ones((256,), bool)
+    update = jax.jit(eta.update)
+    first = float(eta.loss(st.params, states, xs, y_star, valid))
+    for _ in range(150):
+        st, _ = update(st, states, xs, y_star, valid)
+    last = float(eta.loss(st.params, states, xs, y_star, valid))
+    assert last < 0.5 * first
+    # and the greedy guards it learned are feasible and mostly equal y*
+    y_hat = jax.vmap(lambda s, x: eta.greedy(st.params, s, x))(states, xs)
+    assert float(jnp.mean(y_hat == y_star)) > 0.9
+
+
+def test_quadratic_imitation_loss_is_paper_form():
+    """loss="quadratic" is E||e(y*) - e(yhat)||^2 = 2 (1 - p(y*)), averaged."""
+    env = bicl.make("route/N3_M3")
+    eta = Imitation(env, ImitationConfig(loss="quadratic"))
+    st = eta.init(jax.random.PRNGKey(0))
+    states, xs = _random_route_states(env, jax.random.PRNGKey(4), 8)
+    y_star = jax.vmap(lambda s, x: bicl.solve_guards(env, s, x))(states, xs)
+    probs = jax.vmap(lambda s, x: eta.probs(st.params, s, x))(states, xs)
+    expected = 0.0
+    for b in range(8):
+        for i in range(env.n_robots):
+            onehot = np.eye(env.n_guards)[int(y_star[b, i])]
+            expected += sum(
+                float(probs[b, i, g]) * np.sum((onehot - np.eye(env.n_guards)[g]) ** 2)
+                for g in range(env.n_guards)
+            )
+    expected /= 8 * env.n_robots
+    got = float(eta.loss(st.params, states, xs, y_star, jnp.ones((8,), bool)))
+    assert got == pytest.approx(expected, rel=1e-4)
+
+
+def test_qmix_mixer_is_monotonic():
+    mixer = QMixer(n_agents=4, embed=8)
+    key = jax.random.PRNGKey(0)
+    params = mixer.init(key, jnp.zeros(4), jnp.zeros(6))
+    for k in jax.random.split(key, 10):
+        kq, ks = jax.random.split(k)
+        q, s = jax.random.normal(kq, (4,)), jax.random.normal(ks, (6,))
+        grad = jax.grad(lambda qq: mixer.apply(params, qq, s))(q)
+        assert np.all(np.asarray(grad) >= 0.0)
+
+
+@pytest.mark.parametrize("name", ["route/N3_M3", "graph/dense_3_5/0"])
+def test_short_training_improves_t_reward(name):
+    """A few hundred episodes of Bi-CL beat the untrained policies' decentralised return."""
+    env = bicl.make(name)
+    tc = TrainConfig(n_envs=8, eval_every=80, batch_size=64, buffer_size=5000, warmup=256)
+    algo = BiCL(env, tc)
+    hps = stack_hparams([HParams(c=0.0), HParams(c=10.0)])
+    runs = init_runs(algo, jax.random.split(jax.random.PRNGKey(0), 2), hps)
+    _, start = make_chunk(algo, 0)(runs, hps)
+    chunk = make_chunk(algo, 10)
+    curve = []
+    for _ in range(4):
+        runs, m = chunk(runs, hps)
+        curve.append(np.asarray(m["t_reward"]))
+    best = np.max(np.stack(curve), axis=0)
+    assert np.all(best > np.asarray(start["t_reward"]) + 5.0), (start["t_reward"], curve)
+    assert np.all(np.isfinite(np.asarray(m["imitation_loss"])))
