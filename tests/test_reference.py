@@ -120,17 +120,18 @@ def test_random_policy_respects_spaces():
 
 
 def test_reference_keys_and_ordering():
-    out = reference(N3, jax.random.PRNGKey(0), episodes=8)
+    # the exact optimum (also in `reference`) is tested in test_optimum; skipped here for speed
+    out = reference(N3, jax.random.PRNGKey(0), episodes=8, optimum=False)
     assert set(out) >= {"naive", "naive_option", "random"}
     assert out["naive"] > out["random"]  # the naive team is far better than chance
-    again = reference(N3, jax.random.PRNGKey(0), episodes=8)
+    again = reference(N3, jax.random.PRNGKey(0), episodes=8, optimum=False)
     assert out == again  # deterministic given the key
 
 
 def test_reference_on_discrete_move_task():
     name = next(n for n in bicl.list_envs() if n.startswith("graph/"))
     env = bicl.make(name)
-    out = reference(env, jax.random.PRNGKey(0), episodes=4)
+    out = reference(env, jax.random.PRNGKey(0), episodes=4, optimum=False)
     assert np.isfinite(out["naive"]) and np.isfinite(out["random"])
     assert 0 <= out["naive_option"] < env.n_naive_options
     state = env.reset(jax.random.PRNGKey(0))
