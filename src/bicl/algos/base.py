@@ -42,6 +42,10 @@ class TrainConfig:
     warmup: int = struct.field(pytree_node=False, default=1_000)  # transitions before updates
     # learner updates per lock-step env step; Algorithm 1 makes one per transition, i.e. n_envs
     updates_per_step: int = struct.field(pytree_node=False, default=8)
+    # bootstrap through time-limit ends (partial-episode bootstrapping, Pardo et al. 2018): the
+    # critic then treats "never arriving" as unboundedly costly, which on the route task keeps
+    # seeds from settling on waiting at the start; False treats the horizon as terminal
+    bootstrap_truncation: bool = struct.field(pytree_node=False, default=True)
 
 
 class Algorithm(abc.ABC):

@@ -132,7 +132,15 @@ class BiCL(Algorithm):
         t = self.train
         names = self.upper_losses + ("imitation_loss",)
         return OffPolicyLoop(
-            self.env, t.n_envs, t.gamma, self.buffer, act, learn, names, t.updates_per_step
+            self.env,
+            t.n_envs,
+            t.gamma,
+            self.buffer,
+            act,
+            learn,
+            names,
+            t.updates_per_step,
+            t.bootstrap_truncation,
         )
 
     def iteration(self, state: BiCLState, hp: HParams, key: jax.Array):

@@ -117,6 +117,40 @@ def _scaling_rows(r: dict) -> list[tuple[str, str]]:
     ]
 
 
+def _train_args(p) -> None:
+    p.add_argument("--episodes", type=int, default=6000, help="training episodes (6000)")
+    p.add_argument("--c", type=float, default=10.0, help="alignment penalty c (10)")
+    p.add_argument(
+        "--reference-episodes", type=int, default=64, help="episodes of the Python loop (64)"
+    )
+
+
+def _train_run(env, args) -> dict:
+    from bicl.bench.train import bench_train
+    from bicl.errors import BiclError
+
+    if args.episodes < 200 or args.episodes % 200:
+        raise BiclError(f"--episodes must be a positive multiple of 200, got {args.episodes}")
+    if args.reference_episodes < 8:
+        raise BiclError("--reference-episodes must be >= 8")
+    return bench_train(
+        env, episodes=args.episodes, c=args.c, reference_episodes=args.reference_episodes
+    )
+
+
+def _train_rows(r: dict) -> list[tuple[str, str]]:
+    return [
+        (f"Bi-CL compiled, {r['episodes']} episodes", f"{r['episodes_per_s']:,.1f} episodes/s"),
+        ("  wall time (compile + train)", f"{r['compile_s']:.1f} s + {r['train_s']:.1f} s"),
+        ("  final T-Reward", f"{r['final_t_reward']:.2f}"),
+        (
+            f"same learner, Python loop per step ({r['reference_episodes']} episodes)",
+            f"{r['reference_episodes_per_s']:,.2f} episodes/s",
+        ),
+        ("ratio", f"{r['ratio']:.1f}x"),
+    ]
+
+
 TARGETS: dict[str, Target] = {
     "env": Target(
         "steps/s of the batched jitted env vs a plain Python/NumPy Gymnasium-style env",
@@ -131,6 +165,13 @@ TARGETS: dict[str, Target] = {
         _solver_args,
         _solver_run,
         _solver_rows,
+    ),
+    "train": Target(
+        "episodes/s of compiled Bi-CL training vs the same learner driven per step from Python",
+        "route/N4_M4",
+        _train_args,
+        _train_run,
+        _train_rows,
     ),
     "solver-scaling": Target(
         "approximate vs exact lower level by team size: solves/s and gap to exact",

@@ -2,8 +2,9 @@
 
 One iteration runs ``n_envs`` episodes in lock-step (a ``while_loop`` until every one has ended
 or the horizon is reached); at every step it stores the transitions in the FIFO replay buffer and
-performs ``updates_per_step`` learner updates (Algorithm 1 makes one per transition). Steps of episodes that already ended are stored
-with ``valid = False`` (the buffer takes fixed-size batches) and carry zero weight in every loss.
+performs ``updates_per_step`` learner updates (Algorithm 1 makes one per transition). Steps of
+episodes that already ended are stored with ``valid = False`` (the buffer takes fixed-size
+batches) and carry zero weight in every loss.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ class OffPolicyLoop:
         learn: ``(state, batch, key) -> (state, losses)`` on a sampled batch.
         loss_names: keys of ``losses`` (for zero-initialised accumulators).
         updates_per_step: learner updates after each lock-step env step (each on a fresh batch).
+        bootstrap_truncation: if False, a time-limit end is stored as terminal.
     """
 
     def __init__(
@@ -40,10 +42,12 @@ class OffPolicyLoop:
         learn: Callable[[Any, dict, jax.Array], tuple[Any, dict]],
         loss_names: tuple[str, ...],
         updates_per_step: int = 1,
+        bootstrap_truncation: bool = True,
     ):
         self.env, self.n_envs, self.gamma, self.buffer = env, n_envs, gamma, buffer
         self.act, self.learn, self.loss_names = act, learn, loss_names
         self.updates_per_step = updates_per_step
+        self.bootstrap_truncation = bootstrap_truncation
 
     def _zeros(self) -> dict:
         return {name: jnp.zeros(()) for name in self.loss_names}
@@ -96,9 +100,9 @@ class OffPolicyLoop:
             "y": y,
             "reward": env.reward_scale * shaped,
             "next_state": out.next_state,
-            # the horizon is part of the global state (t / max_steps), so a time-limit end is a
-            # true terminal for the centralised critic / mixer: no bootstrap past it
-            "terminated": out.terminated | out.truncated,
+            "terminated": out.terminated
+            if self.bootstrap_truncation
+            else out.terminated | out.truncated,
             "valid": valid,
             **extra,
         }
