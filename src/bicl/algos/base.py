@@ -40,8 +40,9 @@ class TrainConfig:
     batch_size: int = struct.field(pytree_node=False, default=128)
     buffer_size: int = struct.field(pytree_node=False, default=20_000)
     warmup: int = struct.field(pytree_node=False, default=1_000)  # transitions before updates
-    # learner updates per lock-step env step; Algorithm 1 makes one per transition, i.e. n_envs
-    updates_per_step: int = struct.field(pytree_node=False, default=8)
+    # learner updates per lock-step env step; 0 = the upper-level learner's own default (actor-
+    # critic: 8 = one per transition as in Algorithm 1; QMIX: 2, more made its TD error diverge)
+    updates_per_step: int = struct.field(pytree_node=False, default=0)
     # bootstrap through time-limit ends (partial-episode bootstrapping, Pardo et al. 2018): the
     # critic then treats "never arriving" as unboundedly costly, which on the route task keeps
     # seeds from settling on waiting at the start; False treats the horizon as terminal

@@ -139,7 +139,7 @@ class BiCL(Algorithm):
             act,
             learn,
             names,
-            t.updates_per_step,
+            t.updates_per_step or self.upper.cfg.updates_per_step,
             t.bootstrap_truncation,
         )
 

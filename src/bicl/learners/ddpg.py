@@ -73,6 +73,7 @@ class DDPGConfig:
     # penalty on the actors' pre-activations (as in the MADDPG reference code): keeps tanh out
     # of saturation, where the critic's gradient cannot move the actor any more
     preact_reg: float = struct.field(pytree_node=False, default=1e-3)
+    updates_per_step: int = struct.field(pytree_node=False, default=8)  # when TrainConfig says 0
 
 
 @struct.dataclass

@@ -51,13 +51,14 @@ class QMIXConfig:
     """Hyper-parameters of the QMIX learner (defaults shared by Bi-CL and the QMIX baseline)."""
 
     hidden: tuple[int, ...] = struct.field(pytree_node=False, default=(64, 64))
-    lr: float = struct.field(pytree_node=False, default=1e-3)
-    tau: float = struct.field(pytree_node=False, default=0.01)
+    lr: float = struct.field(pytree_node=False, default=5e-4)
+    tau: float = struct.field(pytree_node=False, default=0.005)
     mixer_embed: int = struct.field(pytree_node=False, default=32)
     eps_start: float = struct.field(pytree_node=False, default=1.0)
     eps_end: float = struct.field(pytree_node=False, default=0.05)
     eps_decay_episodes: int = struct.field(pytree_node=False, default=3000)
     grad_clip: float = struct.field(pytree_node=False, default=10.0)
+    updates_per_step: int = struct.field(pytree_node=False, default=2)  # when TrainConfig says 0
 
 
 @struct.dataclass

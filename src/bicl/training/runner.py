@@ -230,8 +230,7 @@ def _check_train(tc: Any) -> None:
     _check_int("batch_size", tc.batch_size, 1)
     _check_int("buffer_size", tc.buffer_size, 1)
     _check_int("warmup", tc.warmup, 0, tc.buffer_size)
-    if hasattr(tc, "updates_per_step"):
-        _check_int("updates_per_step", tc.updates_per_step, 1)
+    _check_int("updates_per_step", tc.updates_per_step, 0)  # 0 = the learner's default
     if not 0.0 < tc.gamma <= 1.0:
         raise BiclError(f"gamma must be in (0, 1], got {tc.gamma}")
     if tc.eval_every % tc.n_envs:
