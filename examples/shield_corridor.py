@@ -90,7 +90,8 @@ class ShieldCorridor(Environment):
 
 def make_corridor(n: int = 3) -> ShieldCorridor:
     """A corridor of 8 cells with two hazardous stretches."""
-    return ShieldCorridor(hazard=jnp.array([0, 1, 1.5, 0, 0, 1.5, 1, 0], jnp.float32), n=n, horizon=30)
+    hazard = jnp.array([0, 1, 1.5, 0, 0, 1.5, 1, 0], jnp.float32)
+    return ShieldCorridor(hazard=hazard, n=n, horizon=30)
 
 
 if __name__ == "__main__":

@@ -122,7 +122,7 @@ def test_qmix_mixer_is_monotonic():
     for k in jax.random.split(key, 10):
         kq, ks = jax.random.split(k)
         q, s = jax.random.normal(kq, (4,)), jax.random.normal(ks, (6,))
-        grad = jax.grad(lambda qq: mixer.apply(params, qq, s))(q)
+        grad = jax.grad(lambda qq, ss=s: mixer.apply(params, qq, ss))(q)
         assert np.all(np.asarray(grad) >= 0.0)
 
 
