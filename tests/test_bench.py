@@ -2,14 +2,24 @@
 
 from __future__ import annotations
 
+import json
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import bicl
-from bicl.bench.env import NumpyRouteEnv, bench_env
+from bicl.bench.env import (
+    NumpyRouteEnv,
+    _random_actions,
+    _random_inputs,
+    bench_env,
+    make_reference,
+)
+from bicl.bench.graph_reference import NumpyGraphEnv
 from bicl.bench.solver import bench_solver, enumerate_guards, sample_states
+from bicl.cli import main
 from bicl.envs.protocol import step
 from bicl.errors import BiclError
 from bicl.solvers.lower_level import solve_guards
@@ -71,7 +81,81 @@ def test_bench_solver_small_run():
     assert r["max_abs_value_diff"] < 1e-3
 
 
-def test_bench_env_refuses_non_route():
-    name = next(n for n in bicl.list_envs() if n.startswith("graph/"))
-    with pytest.raises(BiclError, match="route"):
-        bench_env(bicl.make(name))
+@pytest.mark.parametrize("name", ["graph/dense_3_5/0", "graph/sparse_5_10/3"])
+def test_numpy_graph_reference_matches_protocol_env(name):
+    """The Gymnasium-style graph reference (built from the JSON description, loops over robots)
+    gives ``bicl.step``'s reward, next nodes, observation and end flags on the same actions."""
+    env = bicl.make(name)
+    ref = NumpyGraphEnv(env, seed=0)
+    ref.reset()
+    state = env.reset(jax.random.PRNGKey(0))
+    one = jax.jit(lambda s, x, y: bicl.step(env, s, x, y))
+    masks = jax.jit(lambda s, x: (env.move_mask(s), env.guard_mask(s, x)))
+    unguarded = jax.jit(lambda s, x: env.utility(s, x, jnp.zeros(env.n_robots, jnp.int32)))
+    next_hop = np.asarray(env.params.next_hop)
+    rng = np.random.default_rng(0)
+    ended = covered = 0
+    for _ in range(60):
+        x, y = ref.random_action(rng)
+        mm, gm = masks(state, jnp.asarray(x, jnp.int32))
+        assert all(mm[i, x[i]] and gm[i, y[i]] for i in range(env.n_robots))  # valid actions
+        for i in range(env.n_robots):
+            if rng.random() < 0.6:  # mostly toward the goal, so episodes also end by arrival
+                x[i] = int(next_hop[ref.nodes[i]])
+                y[i] = int(rng.choice(ref.guards_from[x[i]]))
+            elif rng.random() < 0.1:  # invalid inputs: staying / no guard on both sides
+                x[i], y[i] = int(rng.integers(env.n_nodes)), int(rng.integers(env.n_guards))
+        xj, yj = jnp.asarray(x, jnp.int32), jnp.asarray(y, jnp.int32)
+        obs, reward, terminated, truncated, _ = ref.step((x, y))
+        out = one(state, xj, yj)
+        assert reward == pytest.approx(float(out.reward), rel=1e-5, abs=1e-4)
+        assert (terminated, truncated) == (bool(out.terminated), bool(out.truncated))
+        assert ref.nodes == np.asarray(out.next_state.node).tolist()
+        np.testing.assert_array_equal(obs, env.observe(out.next_state))
+        covered += float(out.utility) > float(unguarded(state, xj)) + 1e-6
+        state = out.next_state
+        if terminated or truncated:
+            ended += terminated
+            ref.reset()
+            state = env.reset(jax.random.PRNGKey(0))
+    assert ended >= 2 and covered >= 3  # goal bonus and guard discounts were both exercised
+
+
+def test_jax_graph_sampler_is_uniform_over_masks():
+    """The benchmark's JAX-side actions: valid under ``move_mask`` / ``guard_mask`` and uniform
+    over them, the distribution of the reference's ``random_action``."""
+    env = bicl.make("graph/dense_3_5/0")
+    batch = 4096
+    states = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), batch))
+    draw = _random_inputs(env, jax.random.PRNGKey(1), 1, batch)[0]
+    x, y = jax.jit(lambda s, d: _random_actions(env, s, d, batch))(states, draw)
+    mm = np.asarray(jax.vmap(env.move_mask)(states))
+    gm = np.asarray(jax.vmap(env.guard_mask)(states, x))
+    assert np.take_along_axis(mm, np.asarray(x)[..., None], axis=2).all()
+    assert np.take_along_axis(gm, np.asarray(y)[..., None], axis=2).all()
+    ref = NumpyGraphEnv(env)
+    options = ref.moves_from[ref.start]
+    counts = np.bincount(np.asarray(x).ravel(), minlength=env.n_nodes)[options]
+    expected = batch * env.n_robots / len(options)
+    assert np.all(np.abs(counts - expected) < 0.1 * expected)
+    first = np.asarray(x)[:, 0] == options[0]  # guards of robot 0 after its first option
+    counts = np.bincount(np.asarray(y)[first, 0], minlength=env.n_guards)
+    feasible = ref.guards_from[options[0]]
+    assert counts.sum() == counts[feasible].sum()
+    expected = first.sum() / len(feasible)
+    assert np.all(np.abs(counts[feasible] - expected) < 0.2 * expected)
+
+
+def test_bench_env_graph_cli_json(capsys):
+    argv = ["bench", "env", "--env", "graph/dense_3_5/0", "--json"]
+    assert main([*argv, "--batch", "64", "--steps", "20", "--reps", "2"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert len(lines) == 1
+    r = json.loads(lines[0])
+    assert r["jax_steps_per_s"] > 0 and r["reference_steps_per_s"] > 0
+    assert r["ratio"] == pytest.approx(r["jax_steps_per_s"] / r["reference_steps_per_s"])
+
+
+def test_bench_env_refuses_task_without_reference():
+    with pytest.raises(BiclError, match="no Python/NumPy reference"):
+        make_reference(object())  # chosen by type: neither a RouteEnv nor a GraphEnv

@@ -1,13 +1,19 @@
 """Environment throughput: the batched, jitted protocol env vs a plain Python/NumPy Gymnasium env.
 
-The JAX side goes through the protocol only (``bicl.step``, ``observe``, ``reset``): a
-``lax.scan`` of steps with uniformly random moves and guards, vmapped over a batch of
-environments, auto-resetting finished episodes. The reference side is what a Gymnasium user would
-write for the route task: one environment object, Python loops over robots and adversaries,
-stepped in a Python loop with ``reset()`` when an episode ends. Both compute the reward, the next
-state and every robot's local observation on each step, and sample actions the same way
-(velocity uniform in ``[-v_max, v_max]``, guard uniform over all ``m + 1`` options; infeasible
-guards count as no guard on both sides).
+The JAX side goes through the protocol only (``bicl.step``, ``observe``, ``reset``, and
+``move_mask`` / ``guard_mask`` for discrete moves): a ``lax.scan`` of steps with random actions,
+vmapped over a batch of environments, auto-resetting finished episodes. The reference side is
+what a Gymnasium user would write for the task: one environment object, Python loops over robots
+(and adversaries or edges), stepped in a Python loop with ``reset()`` when an episode ends. The
+reference is chosen by the environment's type (:func:`make_reference`): :class:`NumpyRouteEnv`
+for :class:`~bicl.envs.route.RouteEnv`, :class:`~bicl.bench.graph_reference.NumpyGraphEnv` for
+:class:`~bicl.envs.graph.GraphEnv`. Both sides compute the reward, the next state and every
+robot's local observation on each step, and sample actions from the same distribution:
+
+* route (continuous moves): velocity uniform in ``[-v_max, v_max]``, guard uniform over all
+  ``m + 1`` options (infeasible guards count as no guard on both sides);
+* graph (discrete moves): move uniform over the valid ones (``move_mask``), then guard uniform
+  over the feasible ones from the new node (``guard_mask``).
 """
 
 from __future__ import annotations
@@ -20,6 +26,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from bicl.bench.graph_reference import NumpyGraphEnv
+from bicl.envs.graph import GraphEnv
 from bicl.envs.protocol import ContinuousMoves, Environment, episode_over, step
 from bicl.envs.route import RouteEnv
 from bicl.errors import BiclError
@@ -70,6 +78,11 @@ class NumpyRouteEnv(gym.Env):
             return peak if d <= a else peak * (s - a) / (d - a)
         return peak if b <= d else peak * (b - s) / (b - d)
 
+    def random_action(self, rng: np.random.Generator) -> tuple[list[float], list[int]]:
+        """Velocities uniform in ``[-v_max, v_max]``, guards uniform over all ``m + 1`` options."""
+        v = rng.uniform(-self.v_max, self.v_max, self.n).tolist()
+        return v, rng.integers(0, len(self.zones) + 1, self.n).tolist()
+
     def reset(self, *, seed=None, options=None):
         if seed is not None:
             self.rng = np.random.default_rng(seed)
@@ -119,20 +132,29 @@ class NumpyRouteEnv(gym.Env):
         return self._observe(), reward, terminated, truncated, {}
 
 
+def make_reference(env: Environment, seed: int = 0) -> NumpyRouteEnv | NumpyGraphEnv:
+    """The plain Python/NumPy Gymnasium reference of ``env``'s task, chosen by its type."""
+    if isinstance(env, GraphEnv):
+        return NumpyGraphEnv(env, seed=seed)
+    if isinstance(env, RouteEnv):
+        return NumpyRouteEnv(env, seed=seed)
+    raise BiclError(
+        f"bench env: no Python/NumPy reference for {type(env).__name__} "
+        "(references exist for route and graph tasks)"
+    )
+
+
 def _reference_loop(
-    ref: NumpyRouteEnv, rng: np.random.Generator, min_time: float
+    ref: NumpyRouteEnv | NumpyGraphEnv, rng: np.random.Generator, min_time: float
 ) -> tuple[int, float, float]:
-    """Step ``ref`` with random actions for at least ``min_time`` seconds.
+    """Step ``ref`` with its random actions for at least ``min_time`` seconds.
 
     Returns ``(steps, wall seconds, CPU seconds of this process)``.
     """
-    n, y = ref.n, len(ref.zones) + 1
     steps, start, cpu = 0, time.perf_counter(), time.process_time()
     while True:
         for _ in range(100):
-            v = rng.uniform(-ref.v_max, ref.v_max, n).tolist()
-            g = rng.integers(0, y, n).tolist()
-            _, _, terminated, truncated, _ = ref.step((v, g))
+            _, _, terminated, truncated, _ = ref.step(ref.random_action(rng))
             if terminated or truncated:
                 ref.reset()
         steps += 100
@@ -142,15 +164,28 @@ def _reference_loop(
 
 
 def _fast_path(env: Environment) -> bool:
-    return isinstance(env.move_space, ContinuousMoves) and env.n_guards <= 256
+    if isinstance(env.move_space, ContinuousMoves):
+        return env.n_guards <= 256
+    return env.move_space.n <= 1 << 16 and env.n_guards <= 1 << 16
+
+
+def _pick(mask: jax.Array, bits: jax.Array) -> jax.Array:
+    """Index of the ``k``-th True entry of each row of ``mask``, ``k = floor(u * count)`` with
+    ``u = bits / 2**16`` (16-bit ``bits``): uniform over the True entries, within
+    ``count / 2**16``. A cumulative sum instead of ``jax.random.categorical``, whose Gumbel
+    noise over every option made sampling about 8x the cost of the graph step itself."""
+    c = jnp.cumsum(mask, axis=-1, dtype=jnp.uint32)
+    k = (bits * c[..., -1]) >> 16
+    return jnp.argmax(c > k[..., None], axis=-1).astype(jnp.int32)
 
 
 def _random_inputs(env: Environment, key: jax.Array, steps: int, batch: int) -> jax.Array:
     """Per-step randomness for the whole run, drawn at once (one scan input per step).
 
-    Continuous-move tasks get one 32-bit word per robot and step: 24 bits for the velocity, 8
-    for the guard. Drawing them in one call before the scan, instead of splitting keys on every
-    step, keeps random-number generation from dominating the time of a step.
+    Tasks get one 32-bit word per robot and step: continuous moves 24 bits for the velocity and
+    8 for the guard, discrete moves 16 bits for the move and 16 for the guard. Drawing them in
+    one call before the scan, instead of splitting keys on every step, keeps random-number
+    generation from dominating the time of a step.
     """
     if _fast_path(env):
         return jax.random.bits(key, (steps, batch, env.n_robots), jnp.uint32)
@@ -158,11 +193,18 @@ def _random_inputs(env: Environment, key: jax.Array, steps: int, batch: int) -> 
 
 
 def _random_actions(env: Environment, states, draw: jax.Array, batch: int):
-    """Uniform random moves and guards for a batch (guards over all ``Y`` options; infeasible
-    ones act as none, as in the reference)."""
+    """Random actions for a batch, distributed as the reference's ``random_action``.
+
+    Continuous moves: uniform velocities, guards uniform over all ``Y`` options (infeasible ones
+    act as none). Discrete moves: a move uniform over ``move_mask``, then a guard uniform over
+    ``guard_mask`` at that move.
+    """
     n, n_guards = env.n_robots, env.n_guards
     space = env.move_space
-    if _fast_path(env):
+    if _fast_path(env) and not isinstance(space, ContinuousMoves):
+        x = _pick(jax.vmap(env.move_mask)(states), draw & 0xFFFF)
+        return x, _pick(jax.vmap(env.guard_mask)(states, x), draw >> 16)
+    if _fast_path(env):  # continuous moves
         u = (draw >> 8).astype(jnp.float32) * (1.0 / (1 << 24))
         x = space.low + (space.high - space.low) * u
         y = (((draw & 0xFF) * n_guards) >> 8).astype(jnp.int32)
@@ -170,10 +212,11 @@ def _random_actions(env: Environment, states, draw: jax.Array, batch: int):
     kx, ky = jax.random.split(draw)
     if isinstance(space, ContinuousMoves):
         x = jax.random.uniform(kx, (batch, n), minval=space.low, maxval=space.high)
-    else:
-        logits = jnp.where(jax.vmap(env.move_mask)(states), 0.0, -jnp.inf)
-        x = jax.random.categorical(kx, logits, axis=-1).astype(jnp.int32)
-    return x, jax.random.randint(ky, (batch, n), 0, n_guards, jnp.int32)
+        return x, jax.random.randint(ky, (batch, n), 0, n_guards, jnp.int32)
+    logits = jnp.where(jax.vmap(env.move_mask)(states), 0.0, -jnp.inf)
+    x = jax.random.categorical(kx, logits, axis=-1).astype(jnp.int32)
+    logits = jnp.where(jax.vmap(env.guard_mask)(states, x), 0.0, -jnp.inf)
+    return x, jax.random.categorical(ky, logits, axis=-1).astype(jnp.int32)
 
 
 def make_batched_runner(env: Environment, batch: int, steps: int):
@@ -219,11 +262,10 @@ def bench_env(
     then ``ref_time`` seconds of the reference loop) so that load from other processes hits
     both alike; each rate is the median over ``reps``. Besides wall-clock rates (the headline
     numbers) we report rates per CPU-second of this process (``*_per_cpu_s``, ``cpu_ratio``),
-    which stay meaningful on a machine shared with other work. Route tasks only (the reference
-    is the route task).
+    which stay meaningful on a machine shared with other work. Route and graph tasks (the
+    reference is chosen by the env's type, :func:`make_reference`).
     """
-    if not isinstance(env, RouteEnv):
-        raise BiclError("bench env: the NumPy reference exists for route tasks only")
+    ref = make_reference(env, seed=seed)
     if batch < 1 or steps < 1 or reps < 1:
         raise BiclError("bench env: --batch, --steps and --reps must be >= 1")
     key = jax.random.PRNGKey(seed)
@@ -231,7 +273,6 @@ def bench_env(
     run = make_batched_runner(env, batch, steps)
     states, check = run(first, first, key)  # warm-up: compile
     jax.block_until_ready(check)
-    ref = NumpyRouteEnv(env, seed=seed)
     ref.reset()
     rng = np.random.default_rng(seed + 1)
     _reference_loop(ref, rng, 0.05)  # warm-up
