@@ -1,5 +1,6 @@
 """bicl: Bi-level Coordination Learning for multi-robot teams, in pure JAX."""
 
+from bicl import _xla  # noqa: F401  (first: sets XLA flags before JAX starts)
 from bicl.alignment import alignment_penalty, penalty_schedule
 from bicl.envs.protocol import ContinuousMoves, DiscreteMoves, Environment, Step, step
 from bicl.envs.registry import list_envs, make

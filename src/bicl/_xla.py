@@ -1,0 +1,21 @@
+"""XLA settings applied on ``import bicl``, before JAX initialises its CPU backend."""
+
+import os as _os
+from importlib import metadata as _metadata
+
+
+def _prefer_plain_xla_cpu_fusions() -> None:
+    # XLA's experimental YNNPACK fusions cost ~1.5x CPU time on our small per-robot ops (training
+    # iterations, env steps). Opt out unless the user set the flag; verified on jaxlib 0.10 only
+    # (an unknown flag is fatal to XLA), and only effective before JAX starts its CPU backend.
+    flag = "xla_cpu_experimental_ynn_fusion_type"
+    flags = _os.environ.get("XLA_FLAGS", "")
+    try:
+        version = _metadata.version("jaxlib")
+    except _metadata.PackageNotFoundError:
+        return
+    if flag not in flags and version.startswith("0.10."):
+        _os.environ["XLA_FLAGS"] = f"{flags} --{flag}=".strip()
+
+
+_prefer_plain_xla_cpu_fusions()
