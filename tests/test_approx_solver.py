@@ -86,7 +86,14 @@ def test_approx_never_infeasible_and_value_is_its_objective(data, use_eta, c):
 
 def test_approx_feasible_on_visited_graph_states_and_64_robots():
     env = bicl.make("graph/dense_5_15/0")
-    states, xs = sample_states(env, jax.random.PRNGKey(0), 64)
+    rng = np.random.default_rng(0)  # random joint nodes, random valid moves
+    adj = np.asarray(env.params.adjacency) | np.eye(env.n_nodes, dtype=bool)
+    nodes = rng.integers(0, env.n_nodes, (128, 5))
+    moves = np.array([[rng.choice(np.flatnonzero(adj[v])) for v in row] for row in nodes])
+    states = env.reset(jax.random.PRNGKey(0)).replace(
+        node=jnp.asarray(nodes, jnp.int32), t=jnp.zeros(128, jnp.int32)
+    )
+    xs = jnp.asarray(moves, jnp.int32)
     y = jax.jit(jax.vmap(lambda s, x: solve_guards(env, s, x, method="approx")))(states, xs)
     mask = jax.vmap(env.guard_mask)(states, xs)
     assert bool(jnp.all(jnp.take_along_axis(mask, y[..., None], axis=-1)))

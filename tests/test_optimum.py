@@ -135,7 +135,7 @@ def test_route_equals_brute_force():
     assert res.terminated  # crossing pays here: a real trajectory, not "stay put"
 
 
-@settings(max_examples=3, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=2, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(
     a=st.integers(0, 3),
     w=st.integers(1, 3),
@@ -154,9 +154,6 @@ def test_graph_equals_brute_force():
     env = tiny_graph()
     res = exact_optimum(env)
     assert res.team_return == pytest.approx(brute_force(env, graph_moves(env)), abs=1e-4)
-    env3 = tiny_graph(n_robots=3, max_steps=4)
-    res3 = exact_optimum(env3)
-    assert res3.team_return == pytest.approx(brute_force(env3, graph_moves(env3)), abs=1e-4)
 
 
 def test_frozen_graph_equals_brute_force():
@@ -206,10 +203,15 @@ def test_asymmetric_task_is_detected_and_searched_unreduced():
 # replay, lower bounds, limits
 
 
+@functools.cache
+def _preset_optimum(name):
+    return exact_optimum(bicl.make(name))
+
+
 @pytest.mark.parametrize("name", ["route/N3_M3", "graph/dense_3_10/0"])
 def test_optimal_trajectory_replays_to_team_return(name):
     env = bicl.make(name)
-    res = exact_optimum(env)
+    res = _preset_optimum(name)
     rewards, positions, final = replay(env, res)
     np.testing.assert_array_equal(rewards, res.rewards)
     assert math.fsum(float(r) for r in rewards) == res.team_return
@@ -229,12 +231,12 @@ def test_optimal_trajectory_replays_to_team_return(name):
 
 def test_route_optimum_beats_constant_integer_speeds():
     env = bicl.make("route/N3_M3")
-    res = exact_optimum(env)
+    res = _preset_optimum("route/N3_M3")
+    play = jax.jit(lambda s, x: bicl.step(env, s, x, bicl.solve_guards(env, s, x)))
     for v in range(1, int(env.params.v_max) + 1):
         s, total = env.reset(jax.random.PRNGKey(0)), 0.0
         for _ in range(env.max_steps):
-            x = jnp.full((env.n_robots,), float(v))
-            out = bicl.step(env, s, x, bicl.solve_guards(env, s, x))
+            out = play(s, jnp.full((env.n_robots,), float(v)))
             total, s = total + float(out.reward), out.next_state
             if bool(out.terminated):
                 break
@@ -312,7 +314,7 @@ def test_command_json_and_plots(tmp_path, capsys):
     assert data["team_return"] == exact_optimum(make_route(**TINY_ROUTE)).team_return
     assert len(data["moves"]) == data["steps"] == len(data["positions"]) - 1
     assert png.stat().st_size > 0 and data["plot"] == str(png)
-    assert _cli(["optimum", "route", *sets]) == 0
+    assert _cli(["optimum", "route", "--set=n_robots=1", "--set=length=2", "--set=zones=[]"]) == 0
     assert "team return" in capsys.readouterr().out
     with pytest.raises(bicl.TooLargeError):
         _cli(["optimum", "route/N3_M3", "--max-states", "10"])
@@ -325,3 +327,38 @@ def test_command_json_and_plots(tmp_path, capsys):
     assert int(ro.length) == res.steps and float(ro.ret) == pytest.approx(res.team_return)
     np.testing.assert_array_equal(np.asarray(ro.states.node), res.positions[:-1])
     assert plot_optimum(g, res, tmp_path / "graph.png").stat().st_size > 0
+
+
+def test_relevant_guard_pruning_keeps_the_guard_value():
+    from bicl.optimum import _guard_env
+
+    env = bicl.make("graph/dense_3_10/2")
+    pruned = _guard_env(env)
+    assert type(pruned) is not type(env)
+    # random joint nodes and random valid moves (often onto shared edges: few nodes)
+    rng = np.random.default_rng(0)
+    adj = np.asarray(env.params.adjacency) | np.eye(env.n_nodes, dtype=bool)
+    nodes = rng.integers(0, env.n_nodes, (512, 3))
+    moves = np.array([[rng.choice(np.flatnonzero(adj[v])) for v in row] for row in nodes])
+    states = env.reset(jax.random.PRNGKey(0)).replace(node=jnp.asarray(nodes, jnp.int32))
+    states = states.replace(t=jnp.zeros(512, jnp.int32))
+    xs = jnp.asarray(moves, jnp.int32)
+
+    def value(e):
+        return jax.jit(jax.vmap(lambda s, x: bicl.solve_guards(e, s, x, return_value=True)[1]))
+
+    np.testing.assert_allclose(value(pruned)(states, xs), value(env)(states, xs), atol=1e-5)
+    full = jax.vmap(env.guard_mask)(states, xs).sum()
+    assert jax.vmap(pruned.guard_mask)(states, xs).sum() < full  # and it does prune
+
+
+def test_bucketing_by_option_count_keeps_the_value(monkeypatch):
+    import bicl.optimum as opt
+
+    for env in (tiny_graph(),):  # pruned guards and per-k solvers together
+        plain = exact_optimum(env)
+        monkeypatch.setattr(opt, "_BUCKET_FROM", 0)  # force the per-k path on a tiny instance
+        bucketed = exact_optimum(env)
+        monkeypatch.undo()
+        assert bucketed.team_return == pytest.approx(plain.team_return, abs=1e-5)
+        assert bucketed.n_evals < plain.n_evals

@@ -51,15 +51,19 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from bicl.envs.graph import GraphEnv
 from bicl.envs.protocol import DiscreteMoves, Environment, step
+from bicl.envs.route import RouteEnv
 from bicl.errors import InvalidParamError, TooLargeError
-from bicl.solvers.lower_level import exact_combinations, solve_guards
+from bicl.solvers.lower_level import solve_guards
 
 #: default limits, sized so the largest instance allowed runs in a few minutes on two CPU cores
 MAX_STATES = 2_000_000
 MAX_PAIRS = 30_000_000
 MAX_EVALS = 3_000_000_000
 _EVAL_BATCH = 8192  # pairs per jitted evaluation call (fixed shape: one compilation)
+_EVAL_ELEMS = 1 << 21  # pairs x guard combinations per call (bounds the solver's temporaries)
+_BUCKET_FROM = 50_000_000  # utility evaluations above which pairs are bucketed by option count
 _MASK_CHUNK = 1 << 19  # dense state x joint-move mask entries built at a time
 _BACKUP_CHUNK = 1 << 22  # pairs per backup chunk (bounds temporary memory)
 
@@ -186,9 +190,6 @@ def _graph_space(env) -> _Space:
 
 
 def _space_for(env: Environment) -> _Space:
-    from bicl.envs.graph import GraphEnv
-    from bicl.envs.route import RouteEnv
-
     if isinstance(env, RouteEnv):
         return _route_space(env)
     if isinstance(env, GraphEnv) and isinstance(env.move_space, DiscreteMoves):
@@ -196,6 +197,26 @@ def _space_for(env: Environment) -> _Space:
     raise InvalidParamError(
         f"no exact optimum for {type(env).__name__}: it supports the route and graph tasks"
     )
+
+
+class _RelevantGuardsGraph(GraphEnv):
+    """The graph task with a guard feasible only on an edge another robot traverses this step.
+
+    Only such a guard changes ``utility`` (a guarded edge discounts the *other* robots on it),
+    so every joint guard has a feasible twin here with the same utility (its irrelevant guards
+    set to none): the maximum over guards, hence the DP's value, is unchanged, while the
+    enumeration shrinks from ``K^n`` to ``k^n`` with ``k`` the pair's own count.
+    """
+
+    def guard_mask(self, state, x):
+        mask = super().guard_mask(state, x)
+        p = self.params
+        new = self.effective_moves(state, x)
+        moving = (new != state.node) & ~self.arrived(state)
+        edge = jnp.where(moving, p.edge_id[state.node, new], -1)  # [n]
+        on = edge[None, :] == jnp.arange(self.n_edges)[:, None]  # [E, n]: robot i traverses e
+        others = jnp.sum(on, axis=1)[None, :] - on.T  # [k, E]: robots other than k on e
+        return mask.at[:, 1:].set(mask[:, 1:] & (others > 0))
 
 
 # --------------------------------------------------------------------------------------------
@@ -241,6 +262,25 @@ def is_symmetric(env: Environment, space: _Space | None = None, n_samples: int =
 
 # --------------------------------------------------------------------------------------------
 # the DP
+
+
+def _padded(fn, batch: int, idx: np.ndarray, xs: np.ndarray):
+    """``fn(idx, xs)`` on exactly ``batch`` rows (padded by repeating row 0), cut back."""
+    take = len(idx)
+    pad = batch - take
+    out = fn(
+        jnp.asarray(np.concatenate([idx, np.repeat(idx[:1], pad, 0)])),
+        jnp.asarray(np.concatenate([xs, np.repeat(xs[:1], pad, 0)])),
+    )
+    return jax.tree.map(lambda a: np.asarray(a)[:take], out)
+
+
+def _guard_env(env: Environment) -> Environment:
+    """The environment the DP's guard enumeration runs on: ``env`` itself, or for the graph task
+    a copy that drops guards no other robot's edge needs this step (same optimal value)."""
+    if type(env) is GraphEnv:
+        return _RelevantGuardsGraph(params=env.params)
+    return env
 
 
 def count_states(p_local: int, n: int, symmetric: bool = True) -> int:
@@ -342,57 +382,85 @@ def exact_optimum(
     done = np.asarray(jax.jit(jax.vmap(lambda i: env.done(space.make_state(i))))(states))
     counts = np.where(done, 1, _pair_counts(states, space.move_ok.sum(axis=1), symmetric))
     n_pairs = int(counts[~done].sum())
-    combos = exact_combinations(env)
-    problems = []
-    if n_pairs > max_pairs:
-        problems.append(f"{n_pairs:,} state-move pairs (limit max_pairs={max_pairs:,})")
-    if n_pairs * combos > max_evals:
-        problems.append(
-            f"{n_pairs * combos:,} utility evaluations = pairs x {combos:,} guard combinations "
-            f"(limit max_evals={max_evals:,})"
-        )
-    if problems:
+    if n_pairs > max_pairs:  # before evaluating anything
         raise TooLargeError(
             f"exact optimum of {n} robots over {p_local} local states ({n_states:,} joint "
-            f"states) is too large: " + "; ".join(problems)
+            f"states) is too large: {n_pairs:,} state-move pairs (limit max_pairs={max_pairs:,})"
         )
 
     offsets = np.zeros(n_states + 1, np.int64)
     np.cumsum(counts, out=offsets[1:])
-    reward = np.zeros(offsets[-1], np.float32)
-    nxt = np.zeros(offsets[-1], np.int32)
     slots = np.asarray(list(itertools.product(range(d), repeat=n)), np.int32).reshape(-1, n)
-
-    def pair(idx, x):
-        s = space.make_state(idx)
-        _, u = solve_guards(env, s, x, return_value=True)
-        s_next = env.transition(s, x)
-        nidx = space.local_index(s_next)
-        return u + env.goal_bonus(s, s_next), jnp.sort(nidx) if symmetric else nidx
-
-    pair_batch = jax.jit(jax.vmap(pair))
     cols = np.arange(n)
     rows_per_chunk = max(1, _MASK_CHUNK // len(slots))
-    for lo in range(0, n_states, rows_per_chunk):
-        st = states[lo : lo + rows_per_chunk].astype(np.int32)
-        dn = done[lo : lo + len(st)]
-        ok = _valid_moves(space, st, slots, symmetric) & ~dn[:, None]
-        if not np.array_equal(ok.sum(axis=1), np.where(dn, 0, counts[lo : lo + len(st)])):
-            raise AssertionError("closed-form pair counts disagree with the enumeration")
-        b, a = np.nonzero(ok)  # row-major: by state, then slot order, as offsets expect
-        where = offsets[lo + b] + (np.arange(len(b)) - np.searchsorted(b, b))
-        xs = space.move_cand[st[b[:, None], cols], slots[a]]
-        pidx = st[b]
-        for blo in range(0, len(b), _EVAL_BATCH):
-            take = min(_EVAL_BATCH, len(b) - blo)
-            sl = slice(blo, blo + take)
-            pad = _EVAL_BATCH - take
-            r, nidx = pair_batch(
-                jnp.asarray(np.concatenate([pidx[sl], np.repeat(pidx[:1], pad, 0)])),
-                jnp.asarray(np.concatenate([xs[sl], np.repeat(xs[:1], pad, 0)])),
-            )
-            reward[where[sl]] = np.asarray(r)[:take]
-            nxt[where[sl]] = np.searchsorted(keys, np.asarray(nidx)[:take].astype(np.int64) @ radix)
+
+    def chunks():
+        """Per chunk of states: its valid pairs (state row, joint moves) and their places."""
+        for lo in range(0, n_states, rows_per_chunk):
+            st = states[lo : lo + rows_per_chunk].astype(np.int32)
+            dn = done[lo : lo + len(st)]
+            ok = _valid_moves(space, st, slots, symmetric) & ~dn[:, None]
+            if not np.array_equal(ok.sum(axis=1), np.where(dn, 0, counts[lo : lo + len(st)])):
+                raise AssertionError("closed-form pair counts disagree with the enumeration")
+            b, a = np.nonzero(ok)  # row-major: by state, then slot order, as offsets expect
+            where = offsets[lo + b] + (np.arange(len(b)) - np.searchsorted(b, b))
+            yield lo, dn, where, st[b], space.move_cand[st[b[:, None], cols], slots[a]]
+
+    # pass 1: each pair's largest per-robot count of (relevant) feasible guards, so the exact
+    # enumeration runs at k^n for the pair's own k instead of the task-wide bound K^n
+    senv = _guard_env(env)
+    k_bound = min(senv.guard_options_bound, senv.n_guards)
+    # (small instances skip it: one compilation is cheaper than the pass)
+    per_k = hasattr(getattr(senv, "params", None), "guard_bound")
+    per_k = per_k and n_pairs * k_bound**n > _BUCKET_FROM
+
+    def k_of(idx, x):
+        s = space.make_state(idx)
+        return jnp.max(jnp.sum(senv.guard_mask(s, x), axis=1))
+
+    k_batch = jax.jit(jax.vmap(k_of))
+    kpair = np.full(offsets[-1], k_bound, np.int8)
+    if per_k:
+        for _, _, where, pidx, xs in chunks():
+            for blo in range(0, len(where), _EVAL_BATCH):
+                sl = slice(blo, blo + _EVAL_BATCH)
+                kpair[where[sl]] = np.asarray(_padded(k_batch, _EVAL_BATCH, pidx[sl], xs[sl]))
+    kpair[offsets[np.flatnonzero(done)]] = 0  # self-loops of done states: not evaluated
+    n_evals = int(sum(int(np.sum(kpair == k)) * k**n for k in range(1, k_bound + 1)))
+    if n_evals > max_evals:
+        raise TooLargeError(
+            f"exact optimum of {n} robots over {p_local} local states ({n_states:,} joint "
+            f"states, {n_pairs:,} state-move pairs) is too large: {n_evals:,} utility "
+            f"evaluations in the guard enumeration (limit max_evals={max_evals:,})"
+        )
+
+    # pass 2: rewards and successors, one jitted solver per option count k
+    def pair_fn(solver_env):
+        def pair(idx, x):
+            s = space.make_state(idx)
+            _, u = solve_guards(solver_env, s, x, return_value=True)
+            s_next = env.transition(s, x)
+            nidx = space.local_index(s_next)
+            return u + env.goal_bonus(s, s_next), jnp.sort(nidx) if symmetric else nidx
+
+        return jax.jit(jax.vmap(pair))
+
+    solvers = {
+        k: pair_fn(senv.replace(params=senv.params.replace(guard_bound=k)) if per_k else senv)
+        for k in (range(1, k_bound + 1) if per_k else [k_bound])
+    }
+    reward = np.zeros(offsets[-1], np.float32)
+    nxt = np.zeros(offsets[-1], np.int32)
+    for lo, dn, where, pidx, xs in chunks():
+        kp = kpair[where]
+        for k in np.unique(kp):
+            sel = np.flatnonzero(kp == k)
+            batch = int(min(_EVAL_BATCH, max(64, _EVAL_ELEMS // int(k) ** n)))
+            for blo in range(0, len(sel), batch):
+                bs = sel[blo : blo + batch]
+                r, nidx = _padded(solvers[int(k)], batch, pidx[bs], xs[bs])
+                reward[where[bs]] = np.asarray(r)
+                nxt[where[bs]] = np.searchsorted(keys, np.asarray(nidx).astype(np.int64) @ radix)
         # a done state: one zero-reward self-loop, so V stays 0 without special cases
         ds = lo + np.flatnonzero(dn)
         nxt[offsets[ds]] = ds
@@ -416,7 +484,7 @@ def exact_optimum(
         terminated=terminated,
         n_states=n_states,
         n_pairs=n_pairs,
-        n_evals=n_pairs * combos,
+        n_evals=n_evals,
         n_local=p_local,
         n_moves=d,
         symmetric=bool(symmetric),
