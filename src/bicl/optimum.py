@@ -92,7 +92,7 @@ class OptimumResult:
     n_moves: int  # per-robot move candidates
     symmetric: bool  # states were reduced by robot symmetry
     backups: int  # backward-induction steps run before the table was stationary
-    table_bytes: int  # memory of the DP tables (rewards, successors, offsets, policy, states)
+    table_bytes: int  # memory of the DP arrays (rewards, successors, option counts, policy, ...)
     peak_rss_bytes: int  # peak resident memory of this process when done
     wall_s: float
     action_set: str
@@ -473,7 +473,8 @@ def exact_optimum(
     dp_value = float(v[int(np.searchsorted(keys, np.sort(idx0).astype(np.int64) @ radix))])
     if abs(dp_value - team_return) > 1e-4 * max(1.0, abs(dp_value)):  # float32 rounding only
         raise AssertionError(f"DP value {dp_value} disagrees with its replay {team_return}")
-    table_bytes = sum(a.nbytes for a in (reward, nxt, offsets, counts, states, keys, *policy))
+    arrays = (reward, nxt, kpair, offsets, counts, states, keys, *policy)
+    table_bytes = sum(a.nbytes for a in arrays)
     return OptimumResult(
         team_return=team_return,
         dp_value=dp_value,
