@@ -13,10 +13,10 @@ at a time takes its best feasible option given the others, until a whole sweep c
 or ``sweeps`` sweeps are done), run from two starts at once and the better result kept:
 "no guard" for everyone, and eta's choice (its most probable *feasible* guard per robot) when
 ``eta_probs`` is given, else the greedy assignment (each robot's best option with everyone else
-unguarded). It evaluates ``2 * sweeps * n * K`` utilities instead of ``K^n``, never returns an
-infeasible guard, never does worse than its starts, and is exact whenever the objective
-separates over robots (e.g. each zone holds at most one robot). ``method="auto"`` enumerates
-while ``K^n <= AUTO_MAX_COMBOS`` and approximates beyond.
+unguarded). It evaluates at most ``(2 * sweeps + 1) * n * K`` utilities instead of ``K^n``,
+never returns an infeasible guard, never does worse than its starts, and is exact whenever the
+objective separates over robots (e.g. each zone holds at most one robot). ``method="auto"``
+enumerates while ``K^n <= AUTO_MAX_COMBOS`` and approximates beyond.
 """
 
 from __future__ import annotations
