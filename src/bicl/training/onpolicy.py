@@ -1,0 +1,98 @@
+"""The on-policy collection driver (MAPPO): ``n_envs`` whole episodes, then one learner update.
+
+Episodes are rolled in lock-step by a fixed-length ``lax.scan`` over ``max_steps`` with an
+``active`` mask (no auto-reset: once an episode ends its env is frozen and its later steps are
+padding with ``active = False``). Every step records whether ``s_{t+1}`` is terminal (no
+bootstrap) and whether the episode ended there (terminated or truncated), so the learner can
+bootstrap through time-limit ends and stop its advantage recursion at episode ends. An
+iteration counts episodes exactly as the off-policy driver does: ``episode += n_envs``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+
+from bicl.envs.protocol import Environment, episode_over, step
+
+
+class OnPolicyLoop:
+    """One iteration: collect ``n_envs`` episodes with ``act``, then ``learn`` on them.
+
+    Args:
+        act: ``(state, env_state, key) -> (x, y, extra)`` for one env (vmapped here); ``extra``
+            is stored in the trajectory (e.g. sampled action records and log-probabilities).
+        learn: ``(state, trajectory, key) -> (state, metrics)``; the trajectory is a dict of
+            time-major arrays ``[max_steps, n_envs, ...]`` with keys ``state, x, y, reward``
+            (scaled, shaped training reward), ``next_state, terminated, ended, active`` and
+            ``extra``'s keys.
+        bootstrap_truncation: if False, a time-limit end is recorded as terminal.
+    """
+
+    def __init__(
+        self,
+        env: Environment,
+        n_envs: int,
+        gamma: float,
+        act: Callable[[Any, Any, jax.Array], tuple[jax.Array, jax.Array, dict]],
+        learn: Callable[[Any, dict, jax.Array], tuple[Any, dict]],
+        bootstrap_truncation: bool = True,
+    ):
+        self.env, self.n_envs, self.gamma = env, n_envs, gamma
+        self.act, self.learn = act, learn
+        self.bootstrap_truncation = bootstrap_truncation
+
+    def collect(self, state: Any, key: jax.Array) -> tuple[dict, jax.Array, jax.Array]:
+        """Roll ``n_envs`` episodes of ``act``: ``(trajectory, returns [E], lengths [E])``;
+        returns are unshaped, unscaled task returns (what evaluation reports)."""
+        env, gamma = self.env, self.gamma
+        k_reset, k_run = jax.random.split(key)
+        s0 = jax.vmap(env.reset)(jax.random.split(k_reset, self.n_envs))
+        over0 = jax.vmap(lambda es: episode_over(env, es))(s0)
+
+        def body(carry, k):
+            s, over = carry
+            keys = jax.random.split(k, self.n_envs)
+            x, y, extra = jax.vmap(lambda es, kk: self.act(state, es, kk))(s, keys)
+            out = jax.vmap(lambda es, a, g: step(env, es, a, g))(s, x, y)
+            shaped = out.reward + jax.vmap(lambda a, b: env.shaping(a, b, gamma))(s, out.next_state)
+            active = ~over
+            ended = out.terminated | out.truncated
+            terminated = out.terminated if self.bootstrap_truncation else ended
+            record = {
+                "state": s,
+                "x": x,
+                "y": y,
+                "reward": env.reward_scale * shaped,
+                "task_reward": jnp.where(active, out.reward, 0.0),
+                "next_state": out.next_state,
+                "terminated": terminated,
+                "ended": ended,
+                "active": active,
+                **extra,
+            }
+            frozen = jax.tree.map(
+                lambda a, b: jnp.where(active.reshape((-1,) + (1,) * (a.ndim - 1)), a, b),
+                out.next_state,
+                s,
+            )
+            return (frozen, over | (active & ended)), record
+
+        _, traj = jax.lax.scan(body, (s0, over0), jax.random.split(k_run, env.max_steps))
+        returns = traj.pop("task_reward").sum(axis=0)
+        return traj, returns, traj["active"].sum(axis=0)
+
+    def __call__(self, state: Any, key: jax.Array) -> tuple[Any, dict]:
+        """Collect ``n_envs`` episodes, learn on them, count them."""
+        k_collect, k_learn = jax.random.split(key)
+        traj, returns, lengths = self.collect(state, k_collect)
+        state, metrics = self.learn(state, traj, k_learn)
+        state = state.replace(episode=state.episode + self.n_envs)
+        metrics = dict(metrics)
+        metrics.update(
+            train_return=returns.mean(), episode_length=lengths.mean().astype(jnp.float32)
+        )
+        return state, metrics
