@@ -86,6 +86,9 @@ class Algorithm(abc.ABC):
 #: algorithm name -> "module:Class"; each algorithm is one module
 ALGORITHMS: dict[str, str] = {
     "bicl": "bicl.algos.bicl:BiCL",
+    "maddpg": "bicl.algos.maddpg:MADDPG",
+    "qmix": "bicl.algos.qmix:QMIXBaseline",
+    "mappo": "bicl.algos.mappo:MAPPO",
 }
 
 

@@ -1,0 +1,112 @@
+"""What the off-policy baselines (MADDPG, QMIX) share: one of the shared learners over a
+full-action codec, a FIFO replay buffer and :class:`~bicl.training.offpolicy.OffPolicyLoop`.
+
+This is Bi-CL's training loop (:mod:`bicl.algos.bicl`) without its lower and imitation levels:
+the learner picks the whole action ``(x, y)`` and is trained on the plain task reward.
+"""
+
+from __future__ import annotations
+
+import abc
+from typing import Any, ClassVar
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from bicl.algos.base import Algorithm, HParams
+from bicl.replay import make_replay
+from bicl.training.offpolicy import OffPolicyLoop
+
+
+@struct.dataclass
+class OffPolicyState:
+    learner: Any
+    buffer: Any
+    episode: jax.Array
+
+
+class OffPolicyBaseline(Algorithm):
+    """A learner with ``init / explore / greedy / update`` acting in the full action space.
+
+    Subclasses build the learner (:meth:`make_learner`) and name the key under which its
+    ``explore`` extra is stored (``extra_key``, what its ``update`` reads) and its losses.
+    """
+
+    uses_optimiser = False
+    extra_key: ClassVar[str]
+    loss_names: ClassVar[tuple[str, ...]]
+
+    def __init__(self, env, train, cfg=None):
+        super().__init__(env, train, cfg)
+        self.learner = self.make_learner()
+        t = train
+        self.buffer = make_replay(t.buffer_size, max(t.warmup, 1), t.batch_size)
+        self.loop = OffPolicyLoop(
+            env,
+            t.n_envs,
+            t.gamma,
+            self.buffer,
+            self._act,
+            self._learn,
+            self.loss_names,
+            t.updates_per_step or self.learner.cfg.updates_per_step,
+            t.bootstrap_truncation,
+        )
+
+    @abc.abstractmethod
+    def make_learner(self) -> Any:
+        """The shared learner over this baseline's full-action codec."""
+
+    def _act(self, st: OffPolicyState, env_state, key):
+        (x, y), extra = self.learner.explore(st.learner, env_state, key, st.episode)
+        return x, y, {self.extra_key: extra}
+
+    def _learn(self, st: OffPolicyState, batch: dict, key):
+        learner, losses = self.learner.update(st.learner, batch, key)
+        return st.replace(learner=learner), losses
+
+    def _template(self, learner_state) -> dict:
+        """A zero transition with the shapes and dtypes the loop stores (initialises the
+        buffer); derived from one ``explore`` call so it follows the codec."""
+        env = self.env
+        s = env.reset(jax.random.PRNGKey(0))
+        st = OffPolicyState(learner=learner_state, buffer=None, episode=jnp.zeros((), jnp.int32))
+        x, y, extra = self._act(st, s, jax.random.PRNGKey(0))
+        sample = {
+            "state": s,
+            "x": x,
+            "y": y,
+            "reward": jnp.zeros((), jnp.float32),
+            "next_state": s,
+            "terminated": jnp.zeros((), bool),
+            "valid": jnp.zeros((), bool),
+            **extra,
+        }
+        return jax.tree.map(jnp.zeros_like, sample)
+
+    def init(self, key: jax.Array, hp: HParams) -> OffPolicyState:
+        learner = self.learner.init(key)
+        return OffPolicyState(
+            learner=learner,
+            buffer=self.buffer.init(self._template(learner)),
+            episode=jnp.zeros((), jnp.int32),
+        )
+
+    def iteration(self, state: OffPolicyState, hp: HParams, key: jax.Array):
+        return self.loop(state, key)
+
+    def exploration_policy(self, state: OffPolicyState):
+        """The policy that collects training data at ``state`` (exploration included)."""
+
+        def act(env_state, key):
+            x, y, _ = self._act(state, env_state, key)
+            return x, y
+
+        return act
+
+    def decentralised_policy(self, state: OffPolicyState):
+        def act(env_state, key):
+            return self.learner.greedy(state.learner, env_state)
+
+        return act
