@@ -1,0 +1,90 @@
+"""``bicl reproduce``: the paper's tables and figures as declarative grids of training cells.
+
+* :mod:`bicl.reproduce.experiments`: what each target (``table1``, ``fig-alignment``,
+  ``fig-route-baselines``, ``table2``) trains, with which settings, and which files it writes;
+* :mod:`bicl.reproduce.run`: the grid driver (skip finished cells, resume interrupted ones,
+  reuse equivalent ones, one progress bar);
+* :mod:`bicl.reproduce.report`: CSV/JSON per cell, the tables in the paper's layout, figures, a
+  marl-eval export and ``REPORT.md`` with our numbers beside the paper's.
+
+:func:`reproduce` runs a target end to end; ``docs/reproduce.md`` describes everything.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from bicl.reproduce.experiments import ORDER, QUICK, TARGETS, Settings, targets_of
+
+__all__ = ["ORDER", "QUICK", "TARGETS", "Settings", "reproduce"]
+
+
+def reproduce(
+    target: str = "all",
+    out: str | Path = "runs/reproduce",
+    settings: Settings | None = None,
+    *,
+    force: bool = False,
+    progress: bool = True,
+    extras: bool | None = None,
+    report_only: bool = False,
+    command: str | None = None,
+) -> dict[str, Any]:
+    """Run ``target`` (a target name or ``all``) into ``out`` and write its report.
+
+    ``extras`` (exact optimum, reference teams, env throughput per environment) default to on
+    for full runs and off for ``quick`` ones; ``report_only`` trains nothing and rebuilds the
+    reports from the cells already there. Returns ``{"grid": GridResult | None, "report":
+    build_report's result, "info": the invocation record}``. Raises ``BiclError`` for bad input
+    or missing algorithms before anything is written.
+    """
+    from bicl.reproduce.experiments import check_algorithms
+    from bicl.reproduce.report import build_report
+    from bicl.reproduce.run import run_grid
+    from bicl.training.rundir import atomic_write_json
+
+    settings = settings or Settings()
+    targets = targets_of(target)
+    for t in targets:  # build the cells now: bad settings fail before anything is written
+        t.cells(settings)
+    out = Path(out)
+    started = datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
+    t0 = time.perf_counter()
+    grid = None
+    if not report_only:
+        check_algorithms(targets)
+        grid = run_grid(targets, settings, out, force=force, progress=progress)
+    info = {
+        "command": command or " ".join(["bicl", *sys.argv[1:]]),
+        "target": target,
+        "settings": dataclasses.asdict(settings),
+        "started": started,
+        "finished": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        "wall_s": round(time.perf_counter() - t0, 2),
+        "cells": None if grid is None else grid.records,
+    }
+    if out.is_dir():
+        log_path = out / "reproduce.json"
+        try:
+            log = json.loads(log_path.read_text(encoding="utf-8"))
+        except (OSError, json.JSONDecodeError):
+            log = []
+        atomic_write_json(log_path, [*log, info])
+    else:
+        return {"grid": grid, "report": {}, "info": info}
+    report = build_report(
+        out,
+        settings,
+        targets=targets,
+        extras=(not settings.quick) if extras is None else extras,
+        run_info=info,
+        diverged=None if grid is None else grid.diverged,
+    )
+    info["wall_s"] = round(time.perf_counter() - t0, 2)  # with the report
+    return {"grid": grid, "report": report, "info": info}

@@ -1,0 +1,415 @@
+"""The grid driver: run every cell of one or more targets into ``OUT/<target>/<cell>/``.
+
+One cell = one :func:`bicl.training.runner.train` call = one vmapped, compiled program over the
+cell's ``seeds x c`` runs. Before anything trains, every cell is classified (:func:`plan`):
+
+* **done**: its directory holds a finished run with the requested settings (``config.json``
+  matches and ``summary.json`` is at the requested episode count): skipped;
+* **reuse**: another cell with the same training and a superset of its ``c`` values (e.g.
+  ``fig-alignment/N4_M4`` and ``table1/N4_M4``; the Bi-CL ``c = 10`` cells of
+  ``fig-route-baselines`` and Table I's five-``c`` cells) has finished, or runs earlier in this
+  grid: its run directory serves this cell too, nothing trains;
+* **resume**: a run with the requested settings stopped early (interrupted, or a smaller
+  ``--episodes`` before): continued with :func:`bicl.training.runner.resume`, which ends
+  bit-identical to an uninterrupted run;
+* **new** (or **restart**: a directory left without any checkpoint): trained from scratch;
+* **conflict**: the directory holds a run with *other* settings: an error before anything runs,
+  unless ``force`` (then that run is replaced).
+
+One progress bar covers the whole grid: its unit is the run-episode (episodes x runs of a
+cell), so the ETA weighs a five-``c`` cell five times a one-``c`` cell. The runner runs silently
+(``progress=False``); a thread reads the active cell's ``metrics.jsonl`` (rewritten atomically
+after every evaluation interval) to move the bar. ``grid.json`` in each target folder records
+what each cell did, with its wall time.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import json
+import os
+import threading
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from bicl.errors import BiclError
+from bicl.reproduce.experiments import ORDER, TARGETS, Cell, Settings, Target
+
+
+@dataclasses.dataclass
+class CellPlan:
+    """What the grid does with one cell."""
+
+    cell: Cell
+    status: str  # done | reuse | resume | new | restart | conflict
+    source: str  # the cell path (``<target>/<name>``) whose run directory serves it
+    done_episodes: int = 0  # episodes already trained in ``source`` (resume)
+    reason: str = ""
+
+    @property
+    def remaining(self) -> int:
+        """Run-episodes still to train."""
+        if self.status in ("done", "reuse"):
+            return 0
+        return (self.cell.episodes - self.done_episodes) * self.cell.runs
+
+
+def _jsonable(value: Any) -> Any:
+    from bicl.training.rundir import to_jsonable
+
+    return json.loads(json.dumps(to_jsonable(value)))
+
+
+def _read(path: Path) -> Any | None:
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError):
+        return None
+
+
+def mismatch(cell: Cell, config: dict) -> str | None:
+    """Why the run described by ``config`` (its ``config.json``) is not ``cell``'s training, or
+    None if it is (the episode budget aside: a shorter run can be extended)."""
+    want = _jsonable(cell.train_kwargs())
+    try:
+        have = {
+            "env": config["env"]["name"],
+            "algo": config["algo"]["name"],
+            "c": config["c"],
+            "seeds": config["seeds"],
+            "seed": config["seed"],
+            "overrides": config["env"]["overrides"],
+            "config": config.get("config_overrides", {}),
+        }
+    except (KeyError, TypeError):
+        return "its config.json is not a bicl run configuration"
+    for key, value in have.items():
+        if value != want[key]:
+            return f"{key} is {json.dumps(value)}, requested {json.dumps(want[key])}"
+    return None
+
+
+def run_state(cell: Cell, run_dir: Path) -> tuple[str, int, str]:
+    """``(status, episodes done, reason)`` of ``run_dir`` for ``cell``: ``empty``, ``done``,
+    ``partial`` (resumable), ``restart`` (ours but no checkpoint) or ``conflict``."""
+    if not run_dir.is_dir() or not any(run_dir.iterdir()):
+        return "empty", 0, ""
+    config = _read(run_dir / "config.json")
+    if config is None:
+        return "conflict", 0, "it is not a bicl run directory (no readable config.json)"
+    why = mismatch(cell, config)
+    if why is not None:
+        return "conflict", 0, why
+    summary = _read(run_dir / "summary.json")
+    if summary is not None and summary.get("episodes") == cell.episodes:
+        return "done", cell.episodes, ""
+    latest = _read(run_dir / "checkpoints" / "latest.json")
+    if latest is None:
+        return "restart", 0, "no checkpoint yet"
+    done = int(latest.get("episode", 0))
+    if done > cell.episodes:
+        return "conflict", done, f"it trained {done} episodes, more than the {cell.episodes} asked"
+    return "partial", done, ""
+
+
+def all_cells(settings: Settings) -> list[Cell]:
+    """Every cell of every target under ``settings`` (the candidates for reuse)."""
+    return [c for name in ORDER for c in TARGETS[name].cells(settings)]
+
+
+def equivalents(cells: Sequence[Cell], candidates: Sequence[Cell]) -> dict[str, list[Cell]]:
+    """For each of ``cells`` (by path), the other ``candidates`` whose run directory could serve
+    it (:meth:`Cell.same_training`), in ``candidates`` order."""
+    by_key: dict[str, list[Cell]] = {}
+    for other in candidates:
+        by_key.setdefault(other.training_key, []).append(other)
+    return {
+        cell.path: [
+            o
+            for o in by_key.get(cell.training_key, [])
+            if o.path != cell.path and cell.same_training(o)
+        ]
+        for cell in cells
+    }
+
+
+def locate(
+    cell: Cell, out: Path, settings: Settings, others: Sequence[Cell] | None = None
+) -> Path | None:
+    """The finished run directory that serves ``cell`` (its own, or an equivalent cell's), or
+    None if there is none yet. ``others``: its equivalent cells (default: searched among
+    :func:`all_cells`)."""
+    if run_state(cell, out / cell.path)[0] == "done":
+        return out / cell.path
+    if others is None:
+        others = equivalents([cell], all_cells(settings))[cell.path]
+    for other in others:
+        if run_state(other, out / other.path)[0] == "done":
+            return out / other.path
+    return None
+
+
+def plan(targets: Sequence[Target], settings: Settings, out: Path, force: bool) -> list[CellPlan]:
+    """Classify every cell of ``targets`` (see the module docstring); raises a
+    :class:`BiclError` listing the conflicts unless ``force``. Writes nothing."""
+    grid = [c for t in targets for c in t.cells(settings)]
+    same = equivalents(grid, all_cells(settings))
+    plans: list[CellPlan] = []
+    conflicts = []
+    for i, cell in enumerate(grid):
+        status, done, why = run_state(cell, out / cell.path)
+        if status == "done":
+            plans.append(CellPlan(cell, "done", cell.path, done))
+            continue
+        provider = None
+        for other in same[cell.path]:  # an equivalent finished cell anywhere under OUT
+            if run_state(other, out / other.path)[0] == "done":
+                provider = other.path
+                break
+        if provider is None:  # or one this grid trains earlier
+            earlier = {p.cell.path for p in plans[:i] if p.status not in ("reuse", "conflict")}
+            provider = next((o.path for o in same[cell.path] if o.path in earlier), None)
+        if provider is not None:
+            plans.append(CellPlan(cell, "reuse", provider, reason=f"runs of {provider}"))
+        elif status == "partial":
+            plans.append(CellPlan(cell, "resume", cell.path, done))
+        elif status == "empty":
+            plans.append(CellPlan(cell, "new", cell.path))
+        elif status == "restart":
+            plans.append(CellPlan(cell, "restart", cell.path, reason=why))
+        elif force:
+            plans.append(CellPlan(cell, "restart", cell.path, reason=f"--force: {why}"))
+        else:
+            plans.append(CellPlan(cell, "conflict", cell.path, reason=why))
+            conflicts.append(f"{out / cell.path} ({why})")
+    if conflicts:
+        more = f" and {len(conflicts) - 1} more" if len(conflicts) > 1 else ""
+        raise BiclError(
+            f"{conflicts[0]}{more} holds a run with other settings; pass --force to replace "
+            "such runs, or choose another --out"
+        )
+    return plans
+
+
+# ---------------------------------------------------------------------------------------------
+# progress
+
+
+def _last_episode(metrics: Path) -> int | None:
+    """The episode of the last row of a ``metrics.jsonl`` (None if unreadable)."""
+    try:
+        with open(metrics, "rb") as fh:
+            fh.seek(0, os.SEEK_END)
+            size = fh.tell()
+            fh.seek(max(0, size - 8192))
+            lines = fh.read().decode("utf-8", "replace").strip().splitlines()
+        return int(json.loads(lines[-1])["episode"]) if lines else None
+    except (OSError, ValueError, KeyError, IndexError):
+        return None
+
+
+class GridProgress:
+    """One bar over the whole grid (a rich bar on a terminal, log lines otherwise, or nothing).
+
+    ``watch(plan, run_dir)`` starts a thread that follows the cell's ``metrics.jsonl``;
+    ``finish_cell`` stops it and books the cell as complete.
+    """
+
+    def __init__(self, plans: Sequence[CellPlan], enabled: bool):
+        from rich.console import Console
+
+        self.console = Console(stderr=True)
+        self.mode = "off" if not enabled else ("bar" if self.console.is_terminal else "log")
+        self.total = sum(p.remaining for p in plans)
+        self.n_cells = len(plans)
+        self.booked = 0  # run-episodes of finished cells
+        self.bar = None
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._logged = 0.0
+        if self.mode == "bar":
+            from rich.progress import (
+                BarColumn,
+                MofNCompleteColumn,
+                Progress,
+                TextColumn,
+                TimeElapsedColumn,
+                TimeRemainingColumn,
+            )
+
+            self.bar = Progress(
+                TextColumn("[bold]{task.description}"),
+                BarColumn(),
+                MofNCompleteColumn(),
+                TextColumn("run-episodes"),
+                TimeElapsedColumn(),
+                TextColumn("ETA"),
+                TimeRemainingColumn(),
+                console=self.console,
+            )
+            self.task = self.bar.add_task("reproduce", total=max(self.total, 1), completed=0)
+            self.bar.start()
+
+    def message(self, text: str) -> None:
+        if self.mode == "bar":
+            self.bar.console.print(text, highlight=False, markup=False)
+        elif self.mode == "log":
+            self.console.print(text, highlight=False, markup=False)
+
+    def watch(self, index: int, p: CellPlan, run_dir: Path) -> None:
+        label = f"[{index + 1}/{self.n_cells}] {p.cell.path}"
+        if self.mode == "bar":
+            self.bar.update(self.task, description=label)
+        self.message(
+            f"{label}: {p.status}"
+            + (f" from episode {p.done_episodes}" if p.status == "resume" else "")
+            + f" ({p.cell.runs} runs x {p.cell.episodes} episodes, {p.cell.env}, {p.cell.algo})"
+        )
+        self._stop.clear()
+
+        def follow():
+            while not self._stop.wait(1.0):
+                ep = _last_episode(run_dir / "metrics.jsonl")
+                if ep is None:
+                    continue
+                done = self.booked + max(0, ep - p.done_episodes) * p.cell.runs
+                if self.mode == "bar":
+                    self.bar.update(self.task, completed=done)
+                elif self.mode == "log" and self.total and done - self._logged >= 0.05 * self.total:
+                    self._logged = done
+                    self.message(f"  {p.cell.path}: episode {ep}/{p.cell.episodes}")
+
+        if self.mode != "off":
+            self._thread = threading.Thread(target=follow, daemon=True)
+            self._thread.start()
+
+    def finish_cell(self, p: CellPlan, wall_s: float, status: str) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join()
+            self._thread = None
+        self.booked += p.remaining
+        if self.mode == "bar":
+            self.bar.update(self.task, completed=self.booked)
+        self.message(f"  {p.cell.path}: {status} in {wall_s:.0f} s")
+
+    def close(self) -> None:
+        self._stop.set()
+        if self.bar is not None:
+            self.bar.stop()
+            self.bar = None
+
+
+# ---------------------------------------------------------------------------------------------
+# running
+
+
+@dataclasses.dataclass
+class GridResult:
+    """What :func:`run_grid` did: one record per cell (as in ``grid.json``), wall time, and the
+    cells that diverged (their message)."""
+
+    records: list[dict]
+    wall_s: float
+    diverged: dict[str, str]
+
+
+def _write_manifests(out: Path, targets: Sequence[Target], records: list[dict], settings) -> None:
+    """``OUT/<target>/grid.json``: the settings and what each cell of this invocation did."""
+    from bicl.training.rundir import atomic_write_json
+
+    for t in targets:
+        atomic_write_json(
+            out / t.name / "grid.json",
+            {
+                "target": t.name,
+                "settings": dataclasses.asdict(settings),
+                "updated": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+                "cells": [r for r in records if r["target"] == t.name],
+            },
+        )
+
+
+def run_grid(
+    targets: Sequence[Target],
+    settings: Settings,
+    out: str | Path,
+    *,
+    force: bool = False,
+    progress: bool = True,
+) -> GridResult:
+    """Train every cell of ``targets`` into ``out`` (see the module docstring).
+
+    A cell that diverges (``TrainingDiverged``) is recorded and the grid goes on; Ctrl-C stops
+    after saving the active cell's checkpoint (``TrainingInterrupted`` propagates: running the
+    same command again resumes it).
+    """
+    from bicl.training import runner
+
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise BiclError(f"--out {out} exists and is not a directory")
+    plans = plan(targets, settings, out, force)
+    same = equivalents([p.cell for p in plans], all_cells(settings))
+    # validate every cell before any trains: bad settings fail now, not after hours
+    for p in plans:
+        if p.status in ("new", "restart", "resume"):
+            runner.resolve(**p.cell.train_kwargs())
+    bar = GridProgress(plans, progress)
+    records: list[dict] = []
+    diverged: dict[str, str] = {}
+    t0 = time.perf_counter()
+    try:
+        for i, p in enumerate(plans):
+            run_dir = out / p.cell.path
+            record = {
+                "target": p.cell.target,
+                "cell": p.cell.name,
+                "status": p.status,
+                "source": p.source,
+                "from_episode": p.done_episodes,
+                "episodes": p.cell.episodes,
+                "runs": p.cell.runs,
+                "wall_s": 0.0,
+            }
+            records.append(record)
+            if p.status in ("done", "reuse"):
+                if p.status == "reuse" and locate(p.cell, out, settings, same[p.cell.path]) is None:
+                    # its provider diverged earlier in this grid: nothing serves this cell
+                    record["status"] = "missing"
+                bar.message(f"[{i + 1}/{len(plans)}] {p.cell.path}: {record['status']}")
+                continue
+            bar.watch(i, p, run_dir)
+            c0 = time.perf_counter()
+            status = "trained"
+            try:
+                if p.status == "resume":
+                    runner.resume(run_dir, episodes=p.cell.episodes, progress=False)
+                else:
+                    run_dir.parent.mkdir(parents=True, exist_ok=True)
+                    runner.train(
+                        **p.cell.train_kwargs(),
+                        out=run_dir,
+                        force=p.status == "restart",
+                        progress=False,
+                    )
+            except runner.TrainingDiverged as err:
+                status = "diverged"
+                diverged[p.cell.path] = str(err)
+                record["error"] = str(err)
+            except KeyboardInterrupt:
+                record["status"] = "interrupted"
+                record["wall_s"] = round(time.perf_counter() - c0, 2)
+                raise
+            record["wall_s"] = round(time.perf_counter() - c0, 2)
+            record["status"] = status if p.status != "resume" else f"resumed, {status}"
+            bar.finish_cell(p, record["wall_s"], status)
+            _write_manifests(out, targets, records, settings)
+    finally:
+        bar.close()
+        if records:
+            _write_manifests(out, targets, records, settings)
+    return GridResult(records=records, wall_s=time.perf_counter() - t0, diverged=diverged)
