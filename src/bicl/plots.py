@@ -276,3 +276,75 @@ def plot_graph_execution(
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=100)
     return path
+
+
+# ---------------------------------------------------------------------------------------------
+# reproduction figures (bicl.reproduce.report)
+
+
+def plot_alignment_panels(panels: list[dict], path: str | Path, title: str | None = None) -> Path:
+    """The paper's alignment figure: one panel per ``c`` in a row (shared y axis), the seed-mean
+    RL-Reward curve (solid, its seeds' min-max range shaded) and the T-Reward as red dashes: the
+    T-Reward curve (thin) and its final value as a horizontal line ("the height of red dash
+    lines determines implementation performance").
+
+    Each panel is a dict: ``c``, ``episodes [P]``, ``rl_mean``, ``rl_lo``, ``rl_hi``, ``t_mean``
+    (each ``[P]``) and ``t_final`` (float).
+    """
+    n = max(1, len(panels))
+    fig, axes = plt.subplots(1, n, figsize=(3.2 * n, 3.3), sharey=True, squeeze=False)
+    for ax, p in zip(axes[0], panels, strict=False):
+        ep = np.asarray(p["episodes"])
+        ax.plot(ep, p["rl_mean"], color="tab:blue", lw=1.8, label="RL-Reward")
+        ax.fill_between(ep, p["rl_lo"], p["rl_hi"], color="tab:blue", alpha=0.15, lw=0)
+        ax.plot(ep, p["t_mean"], color="tab:red", lw=0.9, ls="--", alpha=0.6, label="T-Reward")
+        ax.axhline(
+            p["t_final"], color="tab:red", lw=1.6, ls="--", label=f"final T {p['t_final']:.2f}"
+        )
+        ax.set_title(f"c = {p['c']:g}", fontsize=10)
+        ax.set_xlabel("training episode")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="lower right")
+    axes[0][0].set_ylabel("return per episode")
+    for ax in axes[0][len(panels) :]:
+        ax.set_visible(False)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_method_panels(
+    panels: list[dict], path: str | Path, title: str | None = None, ncols: int = 2
+) -> Path:
+    """Learning curves of several methods, one panel per task (e.g. the four route presets).
+
+    Each panel is a dict ``title`` and ``series``: a list of dicts ``label``, ``episodes``,
+    ``mean``, ``lo``, ``hi`` (the seeds' range, shaded) and optional ``ls`` (line style).
+    Series with the same label share a colour across panels.
+    """
+    n = max(1, len(panels))
+    ncols = min(ncols, n)
+    nrows = math.ceil(n / ncols)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(5.2 * ncols, 3.4 * nrows), squeeze=False)
+    colours: dict[str, tuple] = {}
+    palette = plt.get_cmap("tab10").colors
+    for k, p in enumerate(panels):
+        ax = axes[k // ncols][k % ncols]
+        for s in p["series"]:
+            base = s["label"].split(" (")[0]  # "Bi-CL (c=10) T-Reward" and RL share a colour
+            colour = colours.setdefault(base, palette[len(colours) % len(palette)])
+            ep = np.asarray(s["episodes"])
+            ax.plot(ep, s["mean"], color=colour, lw=1.6, ls=s.get("ls", "-"), label=s["label"])
+            ax.fill_between(ep, s["lo"], s["hi"], color=colour, alpha=0.12, lw=0)
+        ax.set_title(p["title"], fontsize=10)
+        ax.set_xlabel("training episode")
+        ax.set_ylabel("return per episode")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="lower right")
+    for k in range(len(panels), nrows * ncols):
+        axes[k // ncols][k % ncols].set_visible(False)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    return _save(fig, path)
