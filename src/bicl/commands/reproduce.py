@@ -1,0 +1,136 @@
+"""``bicl reproduce``: the paper's tables and figures, one command each.
+
+    bicl reproduce table1 [--seeds 3] [--episodes 6000] [--out runs/reproduce]
+    bicl reproduce all --quick                      # a smoke run of every target
+    bicl reproduce table2 --graphs 5                # 5 of the 15 frozen graphs per configuration
+    bicl reproduce all --report-only                # rebuild the reports from finished cells
+
+Running the same command again skips finished cells and resumes interrupted ones. Exit codes:
+0 done; 2 bad input (one line, nothing written); 3 a cell diverged (the rest ran, the report
+leaves it out); 130 interrupted (the active cell was checkpointed; run the command again).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from bicl.errors import BiclError
+
+TARGET_CHOICES = ("table1", "fig-alignment", "fig-route-baselines", "table2", "all")
+
+
+def add_parser(subparsers) -> None:
+    """Register ``bicl reproduce``."""
+    p = subparsers.add_parser(
+        "reproduce",
+        help="reproduce a table or figure of the paper (or all of them)",
+        description="Train the cells of a paper table or figure (vmapped over seeds x c, "
+        "resumable) and write CSV/JSON, tables (Markdown, LaTeX), figures, a marl-eval export "
+        "and REPORT.md under --out. See docs/reproduce.md.",
+    )
+    p.add_argument("target", choices=TARGET_CHOICES, help="what to reproduce")
+    p.add_argument("--seeds", type=int, default=None, help="seeds per cell (default 3; quick 2)")
+    p.add_argument("--seed", type=int, default=0, help="base seed (default 0)")
+    p.add_argument(
+        "--episodes",
+        type=int,
+        default=None,
+        help="episodes per run (default: 6000 route, 10000 graph; quick 160)",
+    )
+    p.add_argument(
+        "--graphs",
+        type=int,
+        default=None,
+        help="frozen graphs per Table II configuration (default 15; quick 2)",
+    )
+    p.add_argument("--quick", action="store_true", help="a few-minute smoke version")
+    p.add_argument(
+        "--out",
+        default=None,
+        help="output folder (default runs/reproduce, quick: runs/reproduce-quick)",
+    )
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="replace cells whose folder holds a run with other settings (finished cells with "
+        "the same settings are still kept)",
+    )
+    extras = p.add_mutually_exclusive_group()
+    extras.add_argument(
+        "--extras",
+        dest="extras",
+        action="store_true",
+        default=None,
+        help="compute the exact optimum, reference teams and env throughput (default: full runs)",
+    )
+    extras.add_argument("--no-extras", dest="extras", action="store_false")
+    p.add_argument("--report-only", action="store_true", help="train nothing; rebuild the reports")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar / log lines")
+    p.set_defaults(func=run)
+
+
+def _compilation_cache() -> None:
+    """Keep compiled programs across processes (a resumed grid then starts without
+    recompiling): JAX_COMPILATION_CACHE_DIR if set, else ~/.cache/bicl-xla."""
+    import jax
+
+    if jax.config.jax_compilation_cache_dir:
+        return
+    path = os.environ.get("JAX_COMPILATION_CACHE_DIR") or str(Path.home() / ".cache/bicl-xla")
+    jax.config.update("jax_compilation_cache_dir", path)
+
+
+def run(args) -> int:
+    """Run ``bicl reproduce``; see the module docstring for the exit codes."""
+    import sys
+
+    from bicl.reproduce import Settings, reproduce
+    from bicl.training.runner import TrainingInterrupted
+
+    for name in ("seeds", "episodes", "graphs"):
+        v = getattr(args, name)
+        if v is not None and v < 1:
+            raise BiclError(f"--{name} must be >= 1, got {v}")
+    if args.seed < 0:
+        raise BiclError(f"--seed must be >= 0, got {args.seed}")
+    settings = Settings(
+        seeds=args.seeds,
+        episodes=args.episodes,
+        seed=args.seed,
+        quick=args.quick,
+        graphs=args.graphs,
+    )
+    out = args.out or ("runs/reproduce-quick" if args.quick else "runs/reproduce")
+    _compilation_cache()
+    try:
+        result = reproduce(
+            args.target,
+            out,
+            settings,
+            force=args.force,
+            progress=not args.no_progress,
+            extras=args.extras,
+            report_only=args.report_only,
+        )
+    except TrainingInterrupted as err:
+        sys.stderr.write(
+            f"bicl: {err.message.split(';')[0]}; run the same bicl reproduce command again to "
+            "continue (finished cells are kept)\n"
+        )
+        return 130
+    report = result["report"]
+    if "REPORT.md" not in report:
+        sys.stderr.write(f"bicl: nothing to report yet in {out}\n")
+        return 0
+    print(f"report: {report['REPORT.md']}")
+    for name, info in report.items():
+        if name != "REPORT.md":
+            print(f"  {name}: {len(info['data'])}/{info['n_cells']} cells -> {Path(out) / name}/")
+    print(f"wall time: {result['info']['wall_s']:.0f} s")
+    grid = result["grid"]
+    if grid is not None and grid.diverged:
+        for cell, msg in grid.diverged.items():
+            sys.stderr.write(f"bicl: {cell} diverged: {msg}\n")
+        return 3
+    return 0
