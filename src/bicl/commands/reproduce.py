@@ -6,8 +6,9 @@
     bicl reproduce all --report-only                # rebuild the reports from finished cells
 
 Running the same command again skips finished cells and resumes interrupted ones. Exit codes:
-0 done; 2 bad input (one line, nothing written); 3 a cell diverged (the rest ran, the report
-leaves it out); 130 interrupted (the active cell was checkpointed; run the command again).
+0 done; 1 a cell failed with an error (the rest ran; its traceback is in grid.json); 2 bad input
+(one line, nothing written); 3 a cell diverged (the rest ran, the report leaves it out); 130
+interrupted (the active cell was checkpointed; run the command again).
 """
 
 from __future__ import annotations
@@ -72,13 +73,15 @@ def add_parser(subparsers) -> None:
 
 def _compilation_cache() -> None:
     """Keep compiled programs across processes (a resumed grid then starts without
-    recompiling): JAX_COMPILATION_CACHE_DIR if set, else ~/.cache/bicl-xla."""
+    recompiling): JAX_COMPILATION_CACHE_DIR if set, else ~/.cache/bicl-xla. Every program is
+    kept, also the sub-second ones: a resume compiles dozens of them (halves its start)."""
     import jax
 
     if jax.config.jax_compilation_cache_dir:
         return
     path = os.environ.get("JAX_COMPILATION_CACHE_DIR") or str(Path.home() / ".cache/bicl-xla")
     jax.config.update("jax_compilation_cache_dir", path)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
 
 
 def run(args) -> int:
@@ -114,9 +117,10 @@ def run(args) -> int:
             report_only=args.report_only,
         )
     except TrainingInterrupted as err:
+        # the runner's own hint (bicl train --resume) would resume one cell, not the grid
         sys.stderr.write(
-            f"bicl: {err.message.split(';')[0]}; run the same bicl reproduce command again to "
-            "continue (finished cells are kept)\n"
+            f"bicl: {err.message.split(';')[0]}; checkpoint saved; run the same bicl reproduce "
+            "command again to continue (finished cells are kept)\n"
         )
         return 130
     report = result["report"]
@@ -129,8 +133,10 @@ def run(args) -> int:
             print(f"  {name}: {len(info['data'])}/{info['n_cells']} cells -> {Path(out) / name}/")
     print(f"wall time: {result['info']['wall_s']:.0f} s")
     grid = result["grid"]
-    if grid is not None and grid.diverged:
-        for cell, msg in grid.diverged.items():
-            sys.stderr.write(f"bicl: {cell} diverged: {msg}\n")
-        return 3
-    return 0
+    if grid is None:
+        return 0
+    for cell, msg in grid.failed.items():
+        sys.stderr.write(f"bicl: {cell} failed: {msg} (traceback in its grid.json)\n")
+    for cell, msg in grid.diverged.items():
+        sys.stderr.write(f"bicl: {cell} diverged: {msg}\n")
+    return 1 if grid.failed else 3 if grid.diverged else 0

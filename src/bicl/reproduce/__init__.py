@@ -84,7 +84,7 @@ def reproduce(
         targets=targets,
         extras=(not settings.quick) if extras is None else extras,
         run_info=info,
-        diverged=None if grid is None else grid.diverged,
+        diverged=None if grid is None else {**grid.diverged, **grid.failed},
     )
     info["wall_s"] = round(time.perf_counter() - t0, 2)  # with the report
     return {"grid": grid, "report": report, "info": info}

@@ -604,6 +604,16 @@ def table2_rows(rows: Sequence[dict]) -> list[dict]:
     return out
 
 
+def _strict_best(rows: dict[str, dict], key: str, pick) -> str | None:
+    """The algorithm whose ``key`` is strictly the best (``pick`` = max or min) among at least
+    two, else None (a tie, e.g. nobody converged, is bolded for no one)."""
+    if len(rows) < 2:
+        return None
+    best = pick(rows, key=lambda a: rows[a][key])
+    others = [rows[a][key] for a in rows if a != best]
+    return best if all(rows[best][key] != v for v in others) else None
+
+
 def _conv_text(r: dict, digits: int = 2) -> str:
     text = f"{r['convergence_mean'] / 1000:.{digits}f}"
     return f">={text}" if r["_censored"] else text
@@ -630,8 +640,8 @@ def table2_markdown(agg: Sequence[dict]) -> str:
             }
             if not mine:
                 continue
-            best_t = max(mine, key=lambda a: mine[a]["t_reward_mean"])
-            best_c = min(mine, key=lambda a: mine[a]["convergence_mean"])
+            best_t = _strict_best(mine, "t_reward_mean", max)
+            best_c = _strict_best(mine, "convergence_mean", min)
             t_cells, c_cells = [], []
             for a in TABLE2_ALGOS:
                 if a not in mine:
@@ -641,8 +651,8 @@ def table2_markdown(agg: Sequence[dict]) -> str:
                 r = mine[a]
                 t = _mci(r, "t_reward")
                 cv = f"{_conv_text(r)} ({r['converged_graphs']}/{r['graphs']})"
-                t_cells.append(f"**{t}**" if a == best_t and len(mine) > 1 else t)
-                c_cells.append(f"**{cv}**" if a == best_c and len(mine) > 1 else cv)
+                t_cells.append(f"**{t}**" if a == best_t else t)
+                c_cells.append(f"**{cv}**" if a == best_c else cv)
             lines.append(
                 f"| {density.capitalize()} | *{robots}/{nodes}* | "
                 + " | ".join(t_cells + c_cells)
@@ -688,8 +698,8 @@ def table2_latex(agg: Sequence[dict]) -> str:
                 for r in agg
                 if (r["density"], r["robots"], r["nodes"]) == (density, robots, nodes)
             }
-            best_t = max(mine, key=lambda a: mine[a]["t_reward_mean"])
-            best_c = min(mine, key=lambda a: mine[a]["convergence_mean"])
+            best_t = _strict_best(mine, "t_reward_mean", max)
+            best_c = _strict_best(mine, "convergence_mean", min)
             t_cells, c_cells = [], []
             for a in TABLE2_ALGOS:
                 if a not in mine:
@@ -698,8 +708,8 @@ def table2_latex(agg: Sequence[dict]) -> str:
                     continue
                 t = _f(mine[a]["t_reward_mean"])
                 cv = _conv_text(mine[a]).replace(">=", r"$\geq$")
-                t_cells.append(f"\\textbf{{{t}}}" if a == best_t and len(mine) > 1 else t)
-                c_cells.append(f"\\textbf{{{cv}}}" if a == best_c and len(mine) > 1 else cv)
+                t_cells.append(f"\\textbf{{{t}}}" if a == best_t else t)
+                c_cells.append(f"\\textbf{{{cv}}}" if a == best_c else cv)
             out.append(
                 f"        & \\textit{{{robots}/{nodes}}}\n        & "
                 + " & ".join(t_cells + c_cells)
@@ -1272,7 +1282,7 @@ def report_markdown(
         lines += _cost_lines(info["data"], out, info["extras"]) + [""]
         if info["diverged"]:
             lines += (
-                ["Diverged cells (left out):", ""]
+                ["Cells that diverged or failed (left out):", ""]
                 + [f"- {k}: {v}" for k, v in info["diverged"].items()]
                 + [""]
             )

@@ -31,6 +31,7 @@ import json
 import os
 import threading
 import time
+import traceback
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -309,12 +310,13 @@ class GridProgress:
 
 @dataclasses.dataclass
 class GridResult:
-    """What :func:`run_grid` did: one record per cell (as in ``grid.json``), wall time, and the
-    cells that diverged (their message)."""
+    """What :func:`run_grid` did: one record per cell (as in ``grid.json``), wall time, the
+    cells that diverged and those that failed with an error (cell path -> one-line message)."""
 
     records: list[dict]
     wall_s: float
     diverged: dict[str, str]
+    failed: dict[str, str] = dataclasses.field(default_factory=dict)
 
 
 def _write_manifests(out: Path, targets: Sequence[Target], records: list[dict], settings) -> None:
@@ -343,9 +345,10 @@ def run_grid(
 ) -> GridResult:
     """Train every cell of ``targets`` into ``out`` (see the module docstring).
 
-    A cell that diverges (``TrainingDiverged``) is recorded and the grid goes on; Ctrl-C stops
-    after saving the active cell's checkpoint (``TrainingInterrupted`` propagates: running the
-    same command again resumes it).
+    A cell that diverges (``TrainingDiverged``) or fails with any other error is recorded (the
+    error's traceback in ``grid.json``) and the grid goes on; running the command again retries
+    it. Ctrl-C stops after saving the active cell's checkpoint (``TrainingInterrupted``
+    propagates, naming the cell: running the same command again resumes it).
     """
     from bicl.training import runner
 
@@ -361,6 +364,7 @@ def run_grid(
     bar = GridProgress(plans, progress)
     records: list[dict] = []
     diverged: dict[str, str] = {}
+    failed: dict[str, str] = {}
     t0 = time.perf_counter()
     try:
         for i, p in enumerate(plans):
@@ -378,7 +382,7 @@ def run_grid(
             records.append(record)
             if p.status in ("done", "reuse"):
                 if p.status == "reuse" and locate(p.cell, out, settings, same[p.cell.path]) is None:
-                    # its provider diverged earlier in this grid: nothing serves this cell
+                    # its provider diverged or failed earlier in this grid: nothing serves it
                     record["status"] = "missing"
                 bar.message(f"[{i + 1}/{len(plans)}] {p.cell.path}: {record['status']}")
                 continue
@@ -400,9 +404,17 @@ def run_grid(
                 status = "diverged"
                 diverged[p.cell.path] = str(err)
                 record["error"] = str(err)
-            except KeyboardInterrupt:
+            except Exception as err:  # a fault in one cell must not cost the others
+                status = "failed"
+                first = str(err).strip().splitlines()[0] if str(err).strip() else ""
+                failed[p.cell.path] = f"{type(err).__name__}: {first}"
+                record["error"] = failed[p.cell.path]
+                record["traceback"] = traceback.format_exc()
+            except KeyboardInterrupt as err:
                 record["status"] = "interrupted"
                 record["wall_s"] = round(time.perf_counter() - c0, 2)
+                if isinstance(err, runner.TrainingInterrupted):  # name the cell
+                    raise runner.TrainingInterrupted(f"{p.cell.path}: {err.message}") from None
                 raise
             record["wall_s"] = round(time.perf_counter() - c0, 2)
             record["status"] = status if p.status != "resume" else f"resumed, {status}"
@@ -412,4 +424,6 @@ def run_grid(
         bar.close()
         if records:
             _write_manifests(out, targets, records, settings)
-    return GridResult(records=records, wall_s=time.perf_counter() - t0, diverged=diverged)
+    return GridResult(
+        records=records, wall_s=time.perf_counter() - t0, diverged=diverged, failed=failed
+    )
