@@ -388,3 +388,23 @@ def test_cli_ctrl_c_names_the_cell_and_exits_130(tmp_path, capsys, monkeypatch):
     assert "run the same bicl reproduce command again" in err
     cells = json.loads((out / "table1" / "grid.json").read_text())["cells"]
     assert [c["status"] for c in cells] == ["interrupted"]
+
+
+def test_optimum_and_gap_columns_come_from_the_extras(grid, tmp_path):
+    """The exact optimum and reference teams (computed with --extras, cached in extras.json)
+    reach every row of their environment, with the optimality gap (optimum - T) / |optimum|."""
+    from bicl.reproduce.report import build_report
+
+    out, _ = grid
+    copy = tmp_path / "out"
+    shutil.copytree(out / "table1", copy / "table1")
+    # seeded values (computing them needs --extras): the report reads the cache as it stands
+    key = rep.extras_key(TARGETS["table1"].cells(SETTINGS)[0])
+    assert key == 'route/N3_M3 {"max_steps": 15}'  # the overrides are part of the key
+    (copy / "extras.json").write_text(json.dumps({key: {"optimum": -28.38, "naive": -35.14}}))
+    build_report(copy, SETTINGS, targets=[TARGETS["table1"]], extras=False)
+    for r in json.loads((copy / "table1" / "cells.json").read_text()):
+        assert r["optimum"] == -28.38
+        assert r["optimality_gap"] == pytest.approx((-28.38 - r["t_reward_mean"]) / 28.38)
+        assert r["naive"] == -35.14
+    assert "| N3_M3 | 0 |" in (copy / "REPORT.md").read_text()

@@ -222,7 +222,7 @@ def cell_entries(d: CellData, extras: dict, out: Path) -> list[dict]:
     from bicl.optimum import optimality_gap
 
     cell = d.cell
-    env_extra = extras.get(cell.env, {})
+    env_extra = extras.get(extras_key(cell), {})
     optimum = env_extra.get("optimum")
     naive = (d.summary.get("reference") or {}).get("naive", env_extra.get("naive"))
     eps_per_s, steps_per_s = _throughput(d)
@@ -314,10 +314,18 @@ def _env_fingerprint(env) -> str:
     return hashlib.sha256(json.dumps(env_summary(env), sort_keys=True).encode()).hexdigest()[:16]
 
 
-def compute_extras(env_names: Sequence[str], out: Path, enabled: bool = True) -> dict:
+def extras_key(cell: Cell) -> str:
+    """The key of a cell's environment in ``extras.json``: its name, plus its overrides."""
+    if not cell.overrides:
+        return cell.env
+    return f"{cell.env} {json.dumps(dict(cell.overrides), sort_keys=True)}"
+
+
+def compute_extras(cells: Sequence[Cell], out: Path, enabled: bool = True) -> dict:
     """Per environment: the exact optimum (``bicl.optimum.optimum_return``; None when too large),
-    the naive and random reference teams (``bicl.reference``) and, for route tasks, the batched
-    env's steps/s (``bicl.bench.env.bench_env``, small batch). Cached in ``OUT/extras.json``
+    the naive and random reference teams (``bicl.reference``) and, for one environment per route
+    preset / graph configuration, the batched env's steps/s against the NumPy reference
+    (``bicl.bench.env.bench_env``, small batch). Cached in ``OUT/extras.json``
     (recomputed when an environment's parameters change); ``enabled=False`` uses the cache
     only."""
     import time
@@ -339,8 +347,10 @@ def compute_extras(env_names: Sequence[str], out: Path, enabled: bool = True) ->
     from bicl.reference import naive_team_return, random_team_return
 
     changed = False
-    for name in dict.fromkeys(env_names):
-        env = make(name)
+    benched = {v["bench_group"] for v in cache.values() if "bench_group" in v}
+    envs = {extras_key(c): (c.env, dict(c.overrides)) for c in cells}
+    for name, (env_name, overrides) in envs.items():
+        env = make(env_name, **overrides)
         fp = _env_fingerprint(env)
         if cache.get(name, {}).get("fingerprint") == fp:
             continue
@@ -350,12 +360,16 @@ def compute_extras(env_names: Sequence[str], out: Path, enabled: bool = True) ->
         key = jax.random.PRNGKey(0)
         entry["naive"] = naive_team_return(env, key, 30)[0]
         entry["random"] = random_team_return(env, key, 30)
-        if isinstance(env, RouteEnv):
+        group = env_name if isinstance(env, RouteEnv) else env_name.rsplit("/", 1)[0]
+        group += name[len(env_name) :]  # with the overrides, if any
+        if group not in benched:  # one per route preset / graph configuration: cheap enough
             from bicl.bench.env import bench_env
 
             b = bench_env(env, batch=256, steps=100, reps=3, ref_time=0.2)
             entry["jax_steps_per_s"] = b["jax_steps_per_s"]
             entry["reference_steps_per_s"] = b["reference_steps_per_s"]
+            entry["bench_group"] = group
+            benched.add(group)
         cache[name] = entry
         changed = True
     if changed:
@@ -1349,8 +1363,8 @@ def build_report(
     write = {t.name for t in targets} if targets is not None else set(ORDER)
     per_target: dict[str, dict] = {}
     loaded = {name: load_target(TARGETS[name], out, settings) for name in ORDER}
-    envs = [d.cell.env for name in ORDER for d in loaded[name]]
-    extra = compute_extras(envs, out, enabled=extras) if envs else {}
+    cells = [d.cell for name in ORDER for d in loaded[name]]
+    extra = compute_extras(cells, out, enabled=extras) if cells else {}
     for name in ORDER:
         datas = loaded[name]
         if not datas:
@@ -1361,7 +1375,7 @@ def build_report(
             "rows": rows,
             "data": datas,
             "n_cells": len(t.cells(settings)),
-            "extras": {k: v for k, v in extra.items() if k in {d.cell.env for d in datas}},
+            "extras": {k: v for k, v in extra.items() if k in {extras_key(d.cell) for d in datas}},
             "diverged": {k: v for k, v in (diverged or {}).items() if k.startswith(f"{name}/")},
         }
         if name == "table2":
