@@ -114,7 +114,8 @@ class BiCL(Algorithm):
 
     def _lower_level(self, state: BiCLState, hp: HParams, env_state, x):
         probs = self.eta.probs(state.eta.params, env_state, x)
-        return solve_guards(self.env, env_state, x, probs, self.c_k(state, hp))
+        # exact while K^n is small, coordinate ascent beyond (10+ robots)
+        return solve_guards(self.env, env_state, x, probs, self.c_k(state, hp), method="auto")
 
     def _loop(self, hp: HParams) -> OffPolicyLoop:
         def act(st, env_state, k):
