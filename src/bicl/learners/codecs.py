@@ -12,7 +12,7 @@ with the codecs here, which add the guard to the action:
   policies over the same actions (Gaussian velocity then masked guard; masked categorical over
   any ``QMIXCodec``'s options, e.g. :class:`ProductCodec`).
 
-Both read guard feasibility from the protocol's ``guard_mask(state, x)``, evaluated at the move
+All read guard feasibility from the protocol's ``guard_mask(state, x)``, evaluated at the move
 the robot actually takes, so an infeasible guard is never executed.
 """
 
@@ -139,10 +139,12 @@ class GaussianGuardPolicy:
     """MAPPO's route policy: velocity ``u ~ N(mu, sigma)`` (in units of ``v_max``), executed as
     ``x = v_max clip(u, -1, 1)``, then guard ``y ~ Cat(logits masked by guard_mask(s, x))``.
 
-    Raw output per robot: ``[mu, guard logits (Y), log sigma]`` (the last column is the
-    learner's state-independent log-std parameter, ``n_std = 1``). The record kept for the
-    PPO ratio is the unclipped ``u`` and ``y``: the likelihood of what was sampled, clipping
-    being part of the environment's response.
+    Raw output per robot: ``[pre-mean, guard logits (Y), log sigma]`` (the last column is the
+    learner's state-independent log-std parameter, ``n_std = 1``); ``mu = tanh(pre-mean)``
+    stays inside the clip range, so the policy cannot push its mean far past a bound where
+    every sample executes the same velocity and the gradient (and exploration) vanishes. The
+    record kept for the PPO ratio is the unclipped ``u`` and ``y``: the likelihood of what was
+    sampled, clipping being part of the environment's response.
     """
 
     n_std = 1
@@ -156,7 +158,7 @@ class GaussianGuardPolicy:
         self.raw_dim = 1 + env.n_guards
 
     def _velocity(self, raw) -> distrax.Normal:
-        return distrax.Normal(raw[:, 0], jnp.exp(raw[:, -1]))
+        return distrax.Normal(jnp.tanh(raw[:, 0]), jnp.exp(raw[:, -1]))
 
     def _guard(self, env, state, raw, x) -> distrax.Categorical:
         logits = masked_logits(raw[:, 1 : 1 + self.n_guards], env.guard_mask(state, x))
@@ -179,7 +181,7 @@ class GaussianGuardPolicy:
         return logp, vel.entropy() + guard.entropy()
 
     def greedy(self, env, state, raw):
-        x = self._move(raw[:, 0])
+        x = self._move(jnp.tanh(raw[:, 0]))
         return x, self._guard(env, state, raw, x).mode().astype(jnp.int32)
 
 

@@ -62,7 +62,7 @@ class PPOConfig:
 
 @struct.dataclass
 class PPOState:
-    actor: Any  # {"net": per-robot params, "log_std": float[n, n_std]}
+    actor: Any  # {"net": per-robot params, "log_std": float[n, max(n_std, 1)]}
     critic: Any
     actor_opt: optax.OptState
     critic_opt: optax.OptState
@@ -113,7 +113,11 @@ class PPO:
         n = self.env.n_robots
         actor = {
             "net": self.actor.init(ka, jnp.zeros((n, self.env.obs_dim))),
-            "log_std": jnp.full((n, self.codec.n_std), math.log(self.cfg.init_std), jnp.float32),
+            # at least one column: checkpoints cannot store zero-size arrays (a purely
+            # discrete head uses none of it; ``raw`` slices it to n_std columns)
+            "log_std": jnp.full(
+                (n, max(self.codec.n_std, 1)), math.log(self.cfg.init_std), jnp.float32
+            ),
         }
         critic = self.critic.init(kc, jnp.zeros((self.env.state_dim,)))
         return PPOState(
@@ -126,7 +130,8 @@ class PPO:
     def raw(self, actor_params, state) -> jax.Array:
         """float[n, raw_dim + n_std]: network outputs, then the log-std parameters."""
         out = self.actor.apply(actor_params["net"], self.env.observe(state))
-        return jnp.concatenate([out, actor_params["log_std"]], axis=1)
+        log_std = actor_params["log_std"][:, : self.codec.n_std]
+        return jnp.concatenate([out, log_std], axis=1)
 
     def value(self, critic_params, state) -> jax.Array:
         return self.critic.apply(critic_params, self.env.state_vector(state))[0]
