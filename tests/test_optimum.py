@@ -284,6 +284,21 @@ def test_optimum_return_and_gap():
     assert optimality_gap(None, -25.0) is None
 
 
+def test_shipped_table_matches_the_solver():
+    from bicl.optimum import known_optimum, optima_table, params_digest
+
+    table = optima_table()
+    # every key is the digest of the instance it names, so a lookup finds exactly that instance
+    for digest, entry in table.items():
+        assert params_digest(bicl.make(entry["name"])) == digest, entry["name"]
+    for name in ("route/N3_M3", "graph/dense_3_5/0", "graph/sparse_3_5/1"):
+        env = bicl.make(name)
+        assert known_optimum(env) == pytest.approx(exact_optimum(env).team_return, abs=1e-4)
+    # any changed parameter misses the table
+    assert known_optimum(bicl.make("route/N3_M3", max_steps=59)) is None
+    assert known_optimum(bicl.make("route/N3_M3", goal_bonus=9.0)) is None
+
+
 def test_reference_reports_the_optimum():
     from bicl.reference import reference
 

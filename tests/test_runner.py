@@ -258,6 +258,16 @@ def test_run_directory_contents(full):
         f"naive team (all robots at the best constant speed, greedy guards) **{ref['naive']:.2f}**"
         in report
     )
+    # the optimum (not in the shipped table for max_steps=15: computed, it is small)
+    import bicl
+    from bicl.optimum import exact_optimum
+
+    opt = exact_optimum(bicl.make(ENV, **OVERRIDES)).team_return
+    assert ref["optimum"] == pytest.approx(opt) and summary["optimum"] == ref["optimum"]
+    assert summary["optimality_gap"] == pytest.approx((opt - t_mean) / abs(opt))
+    for r in summary["runs"]:
+        assert r["optimality_gap"] == pytest.approx((opt - r["t_reward"]) / abs(opt))
+    assert f"{100 * summary['optimality_gap']:.1f}%" in report
     assert not [p for p in out.rglob("*") if ".tmp" in p.name]  # atomic writes left no temp
 
 

@@ -575,6 +575,10 @@ def _replay(env, space, s0, policy, slots, symmetric, keys, radix, offsets, nxt)
 # the value alone, for reference tables and optimality gaps
 
 _VALUE_CACHE: dict[tuple, float | None] = {}
+#: shipped optima of the presets and frozen graphs (``scripts/build_optima.py`` writes it)
+OPTIMA_TABLE = "data/optima.json"
+#: limits for computing an optimum the table lacks at the end of a training (seconds, not hours)
+QUICK_LIMITS: dict[str, int] = {"max_pairs": 2_000_000, "max_evals": 300_000_000}
 
 
 def _env_key(env: Environment) -> tuple:
@@ -582,13 +586,51 @@ def _env_key(env: Environment) -> tuple:
     return (type(env), str(tree), *(np.asarray(v).tobytes() for v in leaves))
 
 
-def optimum_return(env: Environment, **limits: int) -> float | None:
+def params_digest(env: Environment) -> str:
+    """SHA-256 of the environment's type, structure and parameter bytes: the table's key, so an
+    instance changed by any override never picks up another instance's optimum."""
+    import hashlib
+
+    kind, tree, *leaves = _env_key(env)
+    h = hashlib.sha256(f"{kind.__module__}.{kind.__qualname__}|{tree}".encode())
+    for leaf in leaves:
+        h.update(len(leaf).to_bytes(8, "little"))
+        h.update(leaf)
+    return h.hexdigest()
+
+
+_TABLE: dict[str, dict] | None = None
+
+
+def optima_table() -> dict[str, dict]:
+    """The shipped table ``{params_digest: {"name", "team_return", ...}}`` (read once)."""
+    global _TABLE
+    if _TABLE is None:
+        import json
+        from importlib import resources
+
+        path = resources.files("bicl").joinpath(OPTIMA_TABLE)
+        _TABLE = json.loads(path.read_text()) if path.is_file() else {}
+    return _TABLE
+
+
+def known_optimum(env: Environment) -> float | None:
+    """The optimum of ``env`` from the shipped table, or ``None`` if it is not in it."""
+    entry = optima_table().get(params_digest(env))
+    return None if entry is None else float(entry["team_return"])
+
+
+def optimum_return(env: Environment, *, compute: bool = True, **limits: int) -> float | None:
     """``exact_optimum(env).team_return``, or ``None`` when the instance is too large
     (``TooLargeError``) or has no exact optimum here (a random start, another task).
 
-    Cached per process on the environment's parameters, so reports that ask again are free.
+    The shipped table (:func:`known_optimum`) answers first; otherwise, with ``compute``, the
+    value is computed and cached per process on the environment's parameters.
     ``limits`` are passed on (``max_states``, ``max_pairs``, ``max_evals``).
     """
+    known = known_optimum(env)
+    if known is not None or not compute:
+        return known
     key = (_env_key(env), tuple(sorted(limits.items())))
     if key not in _VALUE_CACHE:
         try:

@@ -38,7 +38,9 @@ def curves(history: Sequence[dict], name: str) -> np.ndarray:
     return out
 
 
-def _stats(rl_final, t_final, rl_curve, episodes) -> dict:
+def _stats(rl_final, t_final, rl_curve, episodes, optimum: float | None = None) -> dict:
+    from bicl.optimum import optimality_gap
+
     gap = rl_final - t_final
     return {
         "t_reward_mean": float(np.mean(t_final)),
@@ -49,6 +51,8 @@ def _stats(rl_final, t_final, rl_curve, episodes) -> dict:
         "r_gap_mean": float(np.mean(gap)),
         "r_gap_ci95": list(bootstrap_ci(gap)),
         "convergence_episode": convergence_episode(np.mean(rl_curve, axis=1), episodes),
+        # (optimum - T-Reward) / |optimum| of the mean T-Reward; None without an optimum
+        "optimality_gap": optimality_gap(optimum, float(np.mean(t_final))),
     }
 
 
@@ -63,7 +67,13 @@ def summarize(
     plots: dict[str, str] | None = None,
     reference: dict | None = None,
 ) -> dict:
-    """The ``summary.json`` content from the metrics history and the runs' (seed, c)."""
+    """The ``summary.json`` content from the metrics history and the runs' (seed, c).
+
+    ``reference`` (naive, random, optimum) comes from the runner; with an ``optimum`` every
+    T-Reward also gets its ``optimality_gap``."""
+    from bicl.optimum import optimality_gap
+
+    optimum = None if reference is None else reference.get("optimum")
     episodes = np.asarray([point["episode"] for point in history])
     rl, t = curves(history, "rl_reward"), curves(history, "t_reward")
     cs = np.asarray([r["c"] for r in run_info], np.float64)
@@ -71,9 +81,9 @@ def summarize(
     per_c = []
     for c in c_values:
         sel = cs == c
-        stats = _stats(rl[-1, sel], t[-1, sel], rl[:, sel], episodes)
+        stats = _stats(rl[-1, sel], t[-1, sel], rl[:, sel], episodes, optimum)
         per_c.append({"c": c, "seeds": int(sel.sum()), **stats})
-    top = per_c[0] if len(per_c) == 1 else _stats(rl[-1], t[-1], rl, episodes)
+    top = per_c[0] if len(per_c) == 1 else _stats(rl[-1], t[-1], rl, episodes, optimum)
     top = {k: v for k, v in top.items() if k not in ("c", "seeds")}
     runs = [
         {
@@ -82,6 +92,7 @@ def summarize(
             "rl_reward": float(rl[-1, i]),
             "r_gap": float(rl[-1, i] - t[-1, i]),
             "convergence_episode": convergence_episode(rl[:, i], episodes),
+            "optimality_gap": optimality_gap(optimum, float(t[-1, i])),
         }
         for i, info in enumerate(run_info)
     ]
@@ -91,6 +102,7 @@ def summarize(
         "c": c_values,
         "seeds": int(len(run_info) // max(1, len(c_values))),
         **top,
+        "optimum": optimum,
         "episodes": int(episodes[-1]),
         "eval_points": len(history),
         "wall_s": float(wall_s),
@@ -107,7 +119,8 @@ def _fmt(v: float | None, digits: int = 2) -> str:
 
 
 def table_rows(summary: dict) -> list[list[str]]:
-    """Rows ``c, seeds, T-Reward mean, its 95% CI, RL-Reward, R-Gap, convergence episode``."""
+    """Rows ``c, seeds, T-Reward mean, its 95% CI, RL-Reward, R-Gap, optimality gap,
+    convergence episode``."""
     rows = []
     for e in summary["per_c"]:
         lo, hi = e["t_reward_ci95"]
@@ -120,13 +133,14 @@ def table_rows(summary: dict) -> list[list[str]]:
                 f"[{_fmt(lo)}, {_fmt(hi)}]",
                 _fmt(e["rl_reward_mean"]),
                 _fmt(e["r_gap_mean"]),
+                "n/a" if e.get("optimality_gap") is None else f"{100 * e['optimality_gap']:.1f}%",
                 "not yet" if conv is None else f"episode {conv}",
             ]
         )
     return rows
 
 
-HEADERS = ("c", "seeds", "T-Reward", "95% CI", "RL-Reward", "R-Gap", "converged at")
+HEADERS = ("c", "seeds", "T-Reward", "95% CI", "RL-Reward", "R-Gap", "opt. gap", "converged at")
 
 
 def report_markdown(summary: dict, config: dict) -> str:
@@ -155,7 +169,9 @@ def report_markdown(summary: dict, config: dict) -> str:
             "",
             f"Reference teams on the same environment ({ref['episodes']} episodes, "
             "`bicl reference`): naive team (all robots at the best constant speed, greedy "
-            f"guards) **{ref['naive']:.2f}**, random team **{ref['random']:.2f}**. "
+            f"guards) **{ref['naive']:.2f}**, random team **{ref['random']:.2f}**, exact "
+            f"centralised optimum (`bicl optimum`) **{_fmt(ref.get('optimum'))}**; opt. gap = "
+            "(optimum - T-Reward) / |optimum|. "
             + " ".join(
                 f"c={e['c']:g}: T-Reward {e['t_reward_mean'] - ref['naive']:+.2f} vs naive."
                 for e in summary["per_c"]
@@ -193,7 +209,10 @@ def rich_table(summary: dict):
         table.add_row(*row)
     ref = summary.get("reference")
     if ref:
-        table.caption = f"reference teams: naive {ref['naive']:.2f}, random {ref['random']:.2f}"
+        table.caption = (
+            f"reference teams: naive {ref['naive']:.2f}, random {ref['random']:.2f}, "
+            f"optimum {_fmt(ref.get('optimum'))}"
+        )
         table.caption_justify = "left"
     return table
 

@@ -32,7 +32,8 @@ from bicl.errors import BiclError
 RUNNER_DEFAULTS: dict[str, int | bool] = {
     "checkpoint_every": 5,  # evaluation points between checkpoints
     "keep_checkpoints": 2,
-    "reference": True,  # compare with the naive and random teams (bicl.reference) at the end
+    # compare with the naive and random teams and the exact optimum (when known or small)
+    "reference": True,
 }
 #: the HParams fields ``config=`` may set (``c`` has its own argument)
 HPARAM_KEYS: tuple[str, ...] = ("penalty_rate", "h")
@@ -712,6 +713,7 @@ def _reference(plan: Plan) -> dict | None:
 
     if not plan.reference or not hasattr(plan.env, "naive_moves"):
         return None
+    from bicl.optimum import QUICK_LIMITS, optimum_return
     from bicl.reference import reference
 
     n = plan.train.eval_episodes
@@ -721,6 +723,8 @@ def _reference(plan: Plan) -> dict | None:
         "naive_option": int(refs["naive_option"]),
         "random": float(refs["random"]),
         "episodes": n,
+        # the shipped table, else computed only when small (a training never waits hours)
+        "optimum": optimum_return(plan.env, **QUICK_LIMITS),
     }
 
 

@@ -1,0 +1,64 @@
+"""Compute exact optima and merge them into the shipped table ``src/bicl/data/optima.json``.
+
+    python scripts/build_optima.py route/N3_M3 graph/dense_3_10/0 ...
+    python scripts/build_optima.py --config dense_3_10        # its 15 frozen graphs
+
+Each entry is keyed by ``bicl.optimum.params_digest`` and written as soon as it is solved, so
+an interrupted build keeps what it finished. Instances that are too large are reported and
+skipped. Limits: ``--max-pairs`` / ``--max-evals`` (defaults: the library's).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import bicl
+from bicl.errors import TooLargeError
+from bicl.optimum import MAX_EVALS, MAX_PAIRS, exact_optimum, params_digest
+
+TABLE = Path(__file__).resolve().parents[1] / "src" / "bicl" / "data" / "optima.json"
+
+
+def main(argv: list[str]) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("names", nargs="*")
+    ap.add_argument("--config", action="append", default=[], help="e.g. dense_3_10 (15 graphs)")
+    ap.add_argument("--max-pairs", type=int, default=MAX_PAIRS)
+    ap.add_argument("--max-evals", type=int, default=MAX_EVALS)
+    args = ap.parse_args(argv)
+    names = list(args.names) + [f"graph/{c}/{i}" for c in args.config for i in range(15)]
+    table = json.loads(TABLE.read_text()) if TABLE.exists() else {}
+    done = {e["name"] for e in table.values()}
+    for name in names:
+        env = bicl.make(name)
+        digest = params_digest(env)
+        if digest in table:
+            print(f"{name}: in the table ({table[digest]['team_return']})")
+            continue
+        if name in done:
+            print(f"{name}: table entry has another digest; replacing it")
+            table = {k: v for k, v in table.items() if v["name"] != name}
+        t0 = time.perf_counter()
+        try:
+            res = exact_optimum(env, max_pairs=args.max_pairs, max_evals=args.max_evals)
+        except TooLargeError as err:
+            print(f"{name}: too large ({err})")
+            continue
+        wall = time.perf_counter() - t0
+        table[digest] = {"name": name, "team_return": float(res.team_return), "wall_s": wall}
+        tmp = TABLE.with_suffix(".tmp")
+        tmp.write_text(
+            json.dumps(dict(sorted(table.items(), key=lambda kv: kv[1]["name"])), indent=1) + "\n"
+        )
+        os.replace(tmp, TABLE)
+        print(f"{name}: {res.team_return:.4f} in {wall:.1f} s", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
