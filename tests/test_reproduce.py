@@ -408,3 +408,31 @@ def test_optimum_and_gap_columns_come_from_the_extras(grid, tmp_path):
         assert r["optimality_gap"] == pytest.approx((-28.38 - r["t_reward_mean"]) / 28.38)
         assert r["naive"] == -35.14
     assert "| N3_M3 | 0 |" in (copy / "REPORT.md").read_text()
+
+
+def test_budget_scales_the_schedule_and_the_paper_budget_keeps_it():
+    t1, t2 = TARGETS["table1"], TARGETS["table2"]
+    paper = {c.config["h"] for c in t1.cells(Settings())} | {
+        c.config["h"] for c in t2.cells(Settings(graph_configs=("dense_3_5",), graphs=1))
+    }
+    assert paper == {3000.0}
+    for cell in t1.cells(Settings(episodes=2000)):
+        assert cell.config["h"] == pytest.approx(1000.0)
+        assert cell.config["penalty_rate"] == pytest.approx(6e-3)
+    (cell, *_) = t2.cells(Settings(episodes=2000, graph_configs=("dense_3_5",), graphs=1))
+    assert cell.config["h"] == pytest.approx(600.0)
+    assert cell.config["penalty_rate"] == pytest.approx(1e-2)
+    # the midpoint stays at the same fraction of the run: c_k(E) / c is the same
+    for episodes, h, rate in ((6000, 3000.0, 2e-3), (2000, 1000.0, 6e-3)):
+        assert 1 / (1 + np.exp(-rate * (episodes - h))) == pytest.approx(0.9975, abs=1e-4)
+
+
+def test_cli_chooses_presets_and_graph_configurations(tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["reproduce", "table1", "--presets", "N9_M9", "--out", str(out)]) == 2
+    assert "unknown route preset 'N9_M9'" in capsys.readouterr().err
+    assert main(["reproduce", "table2", "--graph-configs", "dense_9_9", "--out", str(out)]) == 2
+    assert "unknown graph configuration 'dense_9_9'" in capsys.readouterr().err
+    assert not out.exists()
+    cells = TARGETS["table1"].cells(Settings(presets=("N5_M4*",)))
+    assert {c.env for c in cells} == {"route/N5_M4*"}

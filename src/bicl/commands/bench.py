@@ -204,13 +204,14 @@ def run(args) -> int:
     if args.json:
         print(json.dumps(result))
         return 0
-    from rich.console import Console
     from rich.table import Table
+
+    from bicl.commands.common import console
 
     table = Table(title=f"bicl bench {args.target} on {args.env}")
     table.add_column("")
     table.add_column("", justify="right")
     for label, value in target.rows(result):
         table.add_row(label, value)
-    Console().print(table)
+    console().print(table)
     return 0

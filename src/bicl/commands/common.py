@@ -51,3 +51,13 @@ def add_set_argument(parser) -> None:
         metavar="KEY=VALUE",
         help="override an environment parameter (value parsed as JSON when possible); repeatable",
     )
+
+
+def console():
+    """A rich console for tables on stdout; when stdout is not a terminal (a pipe, a log) it
+    is 120 columns wide instead of rich's 80, so result tables are never cut short."""
+    import sys
+
+    from rich.console import Console
+
+    return Console() if sys.stdout.isatty() else Console(width=120)

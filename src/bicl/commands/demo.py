@@ -60,16 +60,16 @@ def run(args) -> int:
     out = check_out_dir(args.out, args.force)
 
     import jax
-    from rich.console import Console
     from rich.table import Table
 
     from bicl.bench.solver import bench_solver
+    from bicl.commands.common import console
     from bicl.envs.registry import list_envs, make
     from bicl.plots import plot_route_layout
     from bicl.reference import reference
     from bicl.solvers.lower_level import MAX_EXACT_COMBOS, exact_combinations
 
-    console = Console()
+    con = console()
     out.mkdir(parents=True, exist_ok=True)
     img_dir = Path(args.img_dir) if args.img_dir else None
     names = [n for n in list_envs() if n.startswith("route/")]
@@ -86,8 +86,8 @@ def run(args) -> int:
             layout.add_column(col, justify="right")
         for j, (a, d, b, peak) in enumerate(p.zones.tolist()):
             layout.add_row(str(j + 1), f"{a:g}", f"{d:g}", f"{b:g}", f"{peak:g}")
-        console.print(layout)
-        with console.status(f"{name}: reference teams and solver speed"):
+        con.print(layout)
+        with con.status(f"{name}: reference teams and solver speed"):
             ref = reference(env, jax.random.PRNGKey(args.seed), args.episodes, optimum=False)
             ref.pop("optimum", None)  # not computed here: `bicl optimum` / `bicl reference`
             combos = exact_combinations(env)
@@ -104,7 +104,7 @@ def run(args) -> int:
             if speed is not None
             else f"{combos:.3g} joint guards/state: beyond exact enumeration"
         )
-        console.print(
+        con.print(
             f"  naive team {ref['naive']:.2f} (variant {ref['naive_option']}), "
             f"random team {ref['random']:.2f}\n  exact solver: {solver}\n  picture: {picture}"
         )
@@ -124,6 +124,6 @@ def run(args) -> int:
         speed = s["solver_solves_per_s"]
         speed = "too large" if speed is None else f"{speed:,.0f}"
         table.add_row(name, f"{s['naive']:.2f}", f"{s['random']:.2f}", speed)
-    console.print(table)
-    console.print(f"wrote {out}/summary.json and {len(summary)} layout pictures")
+    con.print(table)
+    con.print(f"wrote {out}/summary.json and {len(summary)} layout pictures")
     return 0

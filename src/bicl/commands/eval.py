@@ -29,8 +29,9 @@ def run(args) -> int:
     if args.json:
         print(json.dumps(res, indent=2))
         return 0
-    from rich.console import Console
     from rich.table import Table
+
+    from bicl.commands.common import console
 
     table = Table(
         title=f"T-Reward of {res['out']} ({res['env']}, episode {res['episode']}, "
@@ -50,6 +51,6 @@ def run(args) -> int:
             f"{e['t_reward_mean']:.2f} [{lo:.2f}, {hi:.2f}]",
             style="bold",
         )
-    console = Console()
-    console.print(table)
+    con = console()
+    con.print(table)
     return 0

@@ -50,8 +50,9 @@ def run(args) -> int:
     if args.json:
         print(json.dumps({"env": args.env, **res.to_dict(), "plot": plot}))
         return 0
-    from rich.console import Console
     from rich.table import Table
+
+    from bicl.commands.common import console
 
     table = Table(title=f"exact optimum of {args.env}")
     table.add_column("quantity")
@@ -72,5 +73,5 @@ def run(args) -> int:
         rows.append(("plot", plot))
     for k, v in rows:
         table.add_row(k, v)
-    Console().print(table)
+    console().print(table)
     return 0

@@ -41,8 +41,9 @@ def run(args) -> int:
     if args.json:
         print(json.dumps(result))
         return 0
-    from rich.console import Console
     from rich.table import Table
+
+    from bicl.commands.common import console
 
     table = Table(
         title=f"reference teams on {args.env} ({args.episodes} episodes, seed {args.seed})"
@@ -60,5 +61,5 @@ def run(args) -> int:
         "n/a" if opt is None else f"{opt:.2f}",
         "exact centralised optimum (n/a: too large or random start)",
     )
-    Console().print(table)
+    console().print(table)
     return 0

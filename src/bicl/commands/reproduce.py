@@ -47,6 +47,20 @@ def add_parser(subparsers) -> None:
     )
     p.add_argument("--quick", action="store_true", help="a few-minute smoke version")
     p.add_argument(
+        "--presets",
+        nargs="+",
+        default=None,
+        metavar="PRESET",
+        help="route presets of table1 / fig-route-baselines (default: N3_M3 N4_M4 N5_M4 N5_M4*)",
+    )
+    p.add_argument(
+        "--graph-configs",
+        nargs="+",
+        default=None,
+        metavar="CONFIG",
+        help="Table II configurations, e.g. dense_3_10 (default: all eight)",
+    )
+    p.add_argument(
         "--out",
         default=None,
         help="output folder (default runs/reproduce, quick: runs/reproduce-quick)",
@@ -103,6 +117,10 @@ def run(args) -> int:
         seed=args.seed,
         quick=args.quick,
         graphs=args.graphs,
+        presets=tuple(p.replace("N5_M4s", "N5_M4*") for p in args.presets)
+        if args.presets
+        else None,
+        graph_configs=tuple(args.graph_configs) if args.graph_configs else None,
     )
     out = args.out or ("runs/reproduce-quick" if args.quick else "runs/reproduce")
     _compilation_cache()

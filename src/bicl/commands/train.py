@@ -88,17 +88,16 @@ def add_parser(subparsers) -> None:
 
 
 def _print_outcome(results) -> None:
-    from rich.console import Console
-
+    from bicl.commands.common import console
     from bicl.training.report import rich_table
 
-    console = Console()
-    console.print(rich_table(results.summary))
+    con = console()
+    con.print(rich_table(results.summary))
     out = results.out
-    console.print(f"report:  {out / 'report.md'}", highlight=False, soft_wrap=True)
+    con.print(f"report:  {out / 'report.md'}", highlight=False, soft_wrap=True)
     for rel in results.summary["plots"].values():
-        console.print(f"plot:    {out / rel}", highlight=False, soft_wrap=True)
-    console.print(
+        con.print(f"plot:    {out / rel}", highlight=False, soft_wrap=True)
+    con.print(
         f"summary: {out / 'summary.json'}  (params_sha256 {results.params_sha256[:16]}...)",
         highlight=False,
         soft_wrap=True,

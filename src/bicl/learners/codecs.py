@@ -71,10 +71,10 @@ class GumbelGuardCodec:
             soft = soft + jax.lax.stop_gradient(hard - soft)
         return jnp.concatenate([u, soft], axis=1)
 
-    def explore(self, env, state, raw, key, noise):
+    def explore(self, env, state, raw, key, noise, uniform):
         k_v, k_g = jax.random.split(key)
         raw_v, raw_g = self._split(raw)
-        (x, _), u = self.velocity.explore(env, state, raw_v, k_v, noise)
+        (x, _), u = self.velocity.explore(env, state, raw_v, k_v, noise, uniform)
         logits = self._guard_logits(env, state, x, raw_g)
         y = jnp.argmax(logits + jax.random.gumbel(k_g, logits.shape), axis=-1).astype(jnp.int32)
         onehot = jax.nn.one_hot(y, self.n_guards, dtype=jnp.float32)

@@ -28,15 +28,17 @@ class DDPGCodec(Protocol):
     def features(self, env: Environment, state: Any, raw: jax.Array, key: jax.Array):
         """Differentiable critic features [n, feature_dim] of the actor output (policy)."""
 
-    def explore(self, env: Environment, state: Any, raw: jax.Array, key: jax.Array, noise):
-        """Exploratory env action ``(x, y or None)`` and its critic features [n, f]."""
+    def explore(self, env: Environment, state: Any, raw: jax.Array, key: jax.Array, noise, uniform):
+        """Exploratory env action ``(x, y or None)`` and its critic features [n, f]: Gaussian
+        noise of std ``noise``, and with probability ``uniform`` a uniform draw instead."""
 
     def greedy(self, env: Environment, state: Any, raw: jax.Array):
         """Deterministic env action ``(x, y or None)`` for evaluation."""
 
 
 class VelocityCodec:
-    """Action = velocity ``x = v_max tanh(raw)``; features ``x / v_max``; Gaussian exploration."""
+    """Action = velocity ``x = v_max tanh(raw)``; features ``x / v_max``; Gaussian exploration
+    mixed with uniform draws over the whole range."""
 
     raw_dim = 1
     feature_dim = 1
@@ -50,8 +52,17 @@ class VelocityCodec:
     def features(self, env, state, raw, key):
         return jnp.tanh(raw)
 
-    def explore(self, env, state, raw, key, noise):
-        u = jnp.clip(jnp.tanh(raw) + noise * jax.random.normal(key, raw.shape), -1.0, 1.0)
+    def explore(self, env, state, raw, key, noise, uniform):
+        k_n, k_u, k_p = jax.random.split(key, 3)
+        u = jnp.clip(jnp.tanh(raw) + noise * jax.random.normal(k_n, raw.shape), -1.0, 1.0)
+        # Gaussian noise around a saturated actor (e.g. -v_max against the start wall, where
+        # every velocity <= 0 is the same move) never tries the other side, so the critic has
+        # no slope to lead the actor out; uniform draws give it one
+        u = jnp.where(
+            jax.random.uniform(k_p, raw.shape) < uniform,
+            jax.random.uniform(k_u, raw.shape, minval=-1.0, maxval=1.0),
+            u,
+        )
         return (self.v_max * u[:, 0], None), u
 
     def greedy(self, env, state, raw):
@@ -69,11 +80,19 @@ class DDPGConfig:
     noise_start: float = struct.field(pytree_node=False, default=0.5)  # std, fraction of range
     noise_end: float = struct.field(pytree_node=False, default=0.05)
     noise_decay_episodes: int = struct.field(pytree_node=False, default=3000)
+    # probability of a uniform exploratory velocity per robot and step at the start; it decays
+    # with the noise std (uniform_prob * noise / noise_start)
+    uniform_prob: float = struct.field(pytree_node=False, default=0.2)
     grad_clip: float = struct.field(pytree_node=False, default=10.0)
     # penalty on the actors' pre-activations (as in the MADDPG reference code): keeps tanh out
     # of saturation, where the critic's gradient cannot move the actor any more
     preact_reg: float = struct.field(pytree_node=False, default=1e-3)
     updates_per_step: int = struct.field(pytree_node=False, default=8)  # when TrainConfig says 0
+    # TD3's fixes for DDPG (Fujimoto et al. 2018), kept inside the MADDPG structure: two
+    # critics whose minimum is the TD target (curbs the overestimation the actors exploit),
+    # and actor / target updates every ``policy_delay`` critic updates
+    twin_critic: bool = struct.field(pytree_node=False, default=True)
+    policy_delay: int = struct.field(pytree_node=False, default=2)
 
 
 @struct.dataclass
@@ -84,6 +103,7 @@ class DDPGState:
     critic_target: Any
     actor_opt: optax.OptState
     critic_opt: optax.OptState
+    updates: jax.Array  # critic updates so far (paces the delayed actor updates)
 
 
 class DDPG:
@@ -104,7 +124,11 @@ class DDPG:
     def init(self, key: jax.Array) -> DDPGState:
         ka, kc = jax.random.split(key)
         actor = self.actor.init(ka, jnp.zeros((self.env.n_robots, self.env.obs_dim)))
-        critic = self.critic.init(kc, jnp.zeros((self.critic_in,)))
+        zeros = jnp.zeros((self.critic_in,))
+        if self.cfg.twin_critic:  # two independent critics, stacked on a leading axis
+            critic = jax.vmap(lambda k: self.critic.init(k, zeros))(jax.random.split(kc))
+        else:
+            critic = self.critic.init(kc, zeros)
         return DDPGState(
             actor=actor,
             actor_target=actor,
@@ -112,6 +136,7 @@ class DDPG:
             critic_target=critic,
             actor_opt=self.actor_tx.init(actor),
             critic_opt=self.critic_tx.init(critic),
+            updates=jnp.zeros((), jnp.int32),
         )
 
     def noise(self, episode: jax.Array) -> jax.Array:
@@ -125,16 +150,23 @@ class DDPG:
 
     def explore(self, ds: DDPGState, state, key, episode):
         """Exploratory action of one env state: ``((x, y or None), features)``."""
-        return self.codec.explore(
-            self.env, state, self.raw(ds.actor, state), key, self.noise(episode)
-        )
+        noise = self.noise(episode)
+        uniform = self.cfg.uniform_prob * noise / max(self.cfg.noise_start, 1e-8)
+        return self.codec.explore(self.env, state, self.raw(ds.actor, state), key, noise, uniform)
 
     def greedy(self, ds: DDPGState, state):
         return self.codec.greedy(self.env, state, self.raw(ds.actor, state))
 
-    def q(self, critic_params, state, feats) -> jax.Array:
+    def qs(self, critic_params, state, feats) -> jax.Array:
+        """Every critic's value: [2] with twin critics, [1] otherwise."""
         inp = jnp.concatenate([self.env.state_vector(state), feats.reshape(-1)])
-        return self.critic.apply(critic_params, inp)[0]
+        if self.cfg.twin_critic:
+            return jax.vmap(lambda p: self.critic.apply(p, inp))(critic_params)[:, 0]
+        return self.critic.apply(critic_params, inp)
+
+    def q(self, critic_params, state, feats) -> jax.Array:
+        """The value the actors ascend (the first critic)."""
+        return self.qs(critic_params, state, feats)[0]
 
     def update(self, ds: DDPGState, batch: dict, key: jax.Array):
         """One critic and one actor step on a batch with keys ``state, feats, reward,
@@ -149,13 +181,15 @@ class DDPG:
             return self.codec.features(env, s, self.raw(ds.actor_target, s), k)
 
         nf = jax.vmap(target_feats)(batch["next_state"], jax.random.split(k_next, B))
-        q_next = jax.vmap(lambda s, f: self.q(ds.critic_target, s, f))(batch["next_state"], nf)
+        q_next = jax.vmap(lambda s, f: self.qs(ds.critic_target, s, f).min())(
+            batch["next_state"], nf
+        )
         not_term = 1.0 - batch["terminated"].astype(jnp.float32)
         target = jax.lax.stop_gradient(batch["reward"] + self.gamma * not_term * q_next)
 
         def critic_loss(cp):
-            q = jax.vmap(lambda s, f: self.q(cp, s, f))(batch["state"], batch["feats"])
-            return jnp.sum(w * (q - target) ** 2) / norm
+            q = jax.vmap(lambda s, f: self.qs(cp, s, f))(batch["state"], batch["feats"])
+            return jnp.sum(w[:, None] * (q - target[:, None]) ** 2) / norm
 
         c_loss, c_grad = jax.value_and_grad(critic_loss)(ds.critic)
         c_upd, c_opt = self.critic_tx.update(c_grad, ds.critic_opt, ds.critic)
@@ -173,12 +207,22 @@ class DDPG:
         a_loss, a_grad = jax.value_and_grad(actor_loss)(ds.actor)
         a_upd, a_opt = self.actor_tx.update(a_grad, ds.actor_opt, ds.actor)
         actor = optax.apply_updates(ds.actor, a_upd)
+        # delayed policy: actor and both targets move every policy_delay-th update only
+        move = (ds.updates % max(self.cfg.policy_delay, 1)) == 0
+
+        def pick(new_tree, old_tree):
+            return jax.tree.map(lambda a, b: jnp.where(move, a, b), new_tree, old_tree)
+
+        actor, a_opt = pick(actor, ds.actor), pick(a_opt, ds.actor_opt)
         new = DDPGState(
             actor=actor,
-            actor_target=soft_update(ds.actor_target, actor, self.cfg.tau),
+            actor_target=pick(soft_update(ds.actor_target, actor, self.cfg.tau), ds.actor_target),
             critic=critic,
-            critic_target=soft_update(ds.critic_target, critic, self.cfg.tau),
+            critic_target=pick(
+                soft_update(ds.critic_target, critic, self.cfg.tau), ds.critic_target
+            ),
             actor_opt=a_opt,
             critic_opt=c_opt,
+            updates=ds.updates + 1,
         )
         return new, {"critic_loss": c_loss, "actor_loss": a_loss}

@@ -11,7 +11,8 @@ Budgets. The paper gives no episode count. Its penalty schedule (``penalty_rate 
 so the route targets use **6000** episodes. Table II reports convergence episodes of up to
 6.44e3 (QMIX), and our convergence episode (SPEC §5) needs 10 evaluation points after it, so the
 graph target uses **10000** episodes (convergence detectable up to episode 8000 at one evaluation
-every 200). ``--episodes`` overrides both.
+every 200). ``--episodes`` overrides both, and then scales the schedule with the budget (see
+:meth:`Settings.train_config`): a 2000-episode Table I has its midpoint at episode 1000.
 
 Quick mode (``--quick``, a smoke test of the whole pipeline, *not* a reproduction):
 ``QUICK`` below, exactly: 2 seeds, 160 episodes, an evaluation every 16 episodes (11 evaluation
@@ -96,12 +97,17 @@ class Settings:
             return self.episodes
         return QUICK.episodes if self.quick else default
 
-    def train_config(self, episodes: int) -> dict[str, Any]:
-        """The runner ``config=`` of a cell with ``episodes`` episodes."""
+    def train_config(self, episodes: int, default: int = ROUTE_EPISODES) -> dict[str, Any]:
+        """The runner ``config=`` of a cell with ``episodes`` episodes (the target's paper
+        budget is ``default``). A budget other than the paper's scales the schedule with it
+        (``h = 3000 E / default``, ``penalty_rate = 2e-3 default / E``), so ``c_k`` follows
+        the paper's S-curve over the run instead of never rising."""
+        scale = default / episodes
+        schedule = {"penalty_rate": PAPER_PENALTY_RATE * scale, "h": PAPER_H / scale}
         if not self.quick:
-            cfg = dict(FULL_CONFIG)
+            cfg = {**FULL_CONFIG, **schedule}
         else:
-            # same S-curve over the short run: midpoint at half, slope scaled inversely
+            # quick: the schedule over the short run, midpoint at half (ROUTE_EPISODES basis)
             scale = ROUTE_EPISODES / episodes
             cfg = {
                 "eval_every": QUICK.eval_every,
@@ -368,7 +374,7 @@ def _table2(settings: Settings) -> list[Cell]:
     if not 1 <= n_graphs <= GRAPHS_PER_CONFIG:
         raise BiclError(f"--graphs must be in [1, {GRAPHS_PER_CONFIG}], got {n_graphs}")
     episodes = settings.budget(GRAPH_EPISODES)
-    config = settings.train_config(episodes)
+    config = settings.train_config(episodes, GRAPH_EPISODES)
     cells = []
     for density, robots, nodes in _graph_configs(settings):
         cfg_name = graph_config_name(density, robots, nodes)

@@ -1,0 +1,99 @@
+"""The shared actor-critic learner: TD3's twin-critic target and delayed actor, and the
+exploration mixture, each against a direct computation."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import bicl
+from bicl.envs.route import RouteState
+from bicl.learners.ddpg import DDPG, DDPGConfig, VelocityCodec
+
+
+def _learner(**cfg):
+    env = bicl.make("route/N3_M3")
+    return env, DDPG(env, VelocityCodec(env), DDPGConfig(**cfg), gamma=0.9)
+
+
+def _batch(env, key, n=64):
+    ks = jax.random.split(key, 5)
+    pos = jax.random.uniform(ks[0], (n, env.n_robots)) * env.params.length
+    nxt = jnp.clip(pos + jax.random.uniform(ks[1], (n, env.n_robots)) * 3.0, 0, env.params.length)
+    t = jnp.zeros((n,), jnp.int32)
+    return {
+        "state": RouteState(pos=pos, t=t),
+        "next_state": RouteState(pos=nxt, t=t + 1),
+        "feats": jax.random.uniform(ks[2], (n, env.n_robots, 1), minval=-1.0, maxval=1.0),
+        "reward": jax.random.normal(ks[3], (n,)),
+        "terminated": jax.random.uniform(ks[4], (n,)) < 0.2,
+        "valid": jnp.ones((n,), bool),
+    }
+
+
+def test_twin_critic_target_is_the_minimum_of_both_target_critics():
+    env, ddpg = _learner(twin_critic=True, policy_delay=1)
+    st = ddpg.init(jax.random.PRNGKey(0))
+    batch = _batch(env, jax.random.PRNGKey(1))
+    # the two critics start from independent initialisations
+    q = jax.vmap(lambda s, f: ddpg.qs(st.critic, s, f))(batch["state"], batch["feats"])
+    assert q.shape == (64, 2) and not np.allclose(q[:, 0], q[:, 1])
+
+    # the loss the update reports is the squared error to r + gamma (1 - d) min_j Q'_j(s', pi'(s'))
+    _, losses = ddpg.update(st, batch, jax.random.PRNGKey(2))
+    q_next = []
+    for i in range(64):
+        s_next = jax.tree.map(lambda a, i=i: a[i], batch["next_state"])
+        f = jnp.tanh(ddpg.raw(st.actor_target, s_next))
+        q_next.append(min(float(v) for v in ddpg.qs(st.critic_target, s_next, f)))
+    target = np.asarray(batch["reward"]) + 0.9 * (
+        1 - np.asarray(batch["terminated"], np.float32)
+    ) * np.asarray(q_next)
+    expected = np.mean(np.sum((np.asarray(q) - target[:, None]) ** 2, axis=1))
+    assert float(losses["critic_loss"]) == pytest.approx(expected, rel=1e-4)
+
+
+def test_actor_and_targets_move_every_policy_delay_updates():
+    env, ddpg = _learner(policy_delay=3)
+    st = ddpg.init(jax.random.PRNGKey(0))
+    batch = _batch(env, jax.random.PRNGKey(1))
+    update = jax.jit(ddpg.update)
+
+    def same(a, b):
+        pairs = zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True)
+        return all(np.array_equal(x, y) for x, y in pairs)
+
+    for k in range(7):
+        new, _ = update(st, batch, jax.random.PRNGKey(10 + k))
+        assert not same(new.critic, st.critic)  # the critics learn every update
+        moved = k % 3 == 0
+        assert same(new.actor, st.actor) != moved, k
+        assert same(new.actor_target, st.actor_target) != moved, k
+        assert same(new.critic_target, st.critic_target) != moved, k
+        st = new
+    assert int(st.updates) == 7
+
+
+def test_exploration_mixes_gaussian_noise_and_uniform_draws():
+    env, _ = _learner()
+    codec = VelocityCodec(env)
+    raw = jnp.full((env.n_robots, 1), -4.0)  # a saturated actor: tanh(-4) = -0.9993
+    keys = jax.random.split(jax.random.PRNGKey(0), 4000)
+
+    def draw(noise, uniform):
+        (x, _), u = jax.vmap(lambda k: codec.explore(env, None, raw, k, noise, uniform))(keys)
+        np.testing.assert_allclose(np.asarray(x), 3.0 * np.asarray(u[..., 0]), rtol=1e-6)
+        return np.asarray(u).ravel()
+
+    # no uniform draws: clip(tanh(raw) + noise N(0, 1)) never reaches the far side
+    u = draw(0.1, 0.0)
+    assert u.max() < 0.0 and u.min() >= -1.0
+    # only uniform draws: uniform on [-1, 1] (mean 0, half positive, variance 1/3)
+    u = draw(0.1, 1.0)
+    assert abs(u.mean()) < 0.03 and abs((u > 0).mean() - 0.5) < 0.03
+    assert u.var() == pytest.approx(1 / 3, abs=0.02)
+    # a mixture: the positive share is half the uniform probability
+    u = draw(0.1, 0.2)
+    assert (u > 0).mean() == pytest.approx(0.1, abs=0.015)
