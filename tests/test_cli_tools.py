@@ -49,6 +49,15 @@ def test_reference_json(capsys):
     assert {"naive", "random", "naive_option"} <= set(data) and data["naive"] > data["random"]
 
 
+def test_reference_no_optimum_uses_only_the_shipped_table(capsys):
+    base = ["reference", "route/N3_M3", "--json", "--episodes", "2", "--no-optimum"]
+    code, out, _ = _run(capsys, base)
+    assert code == 0 and json.loads(out)["optimum"] == pytest.approx(-28.38, abs=1e-3)
+    # one robot: not in the table, and --no-optimum does not solve it
+    code, out, _ = _run(capsys, [*base, "--set", "n_robots=1"])
+    assert code == 0 and json.loads(out)["optimum"] is None
+
+
 @pytest.mark.parametrize(
     "argv",
     [

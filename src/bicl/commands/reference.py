@@ -22,6 +22,12 @@ def add_parser(subparsers) -> None:
     p.add_argument("--seed", type=int, default=0, help="PRNG seed (default 0)")
     p.add_argument("--episodes", type=int, default=30, help="episodes per team (default 30)")
     p.add_argument("--json", action="store_true", help="print one JSON line instead of a table")
+    p.add_argument(
+        "--no-optimum",
+        action="store_true",
+        help="skip the exact optimum unless it is in the shipped table (large instances take "
+        "minutes to solve)",
+    )
     p.set_defaults(func=run)
 
 
@@ -35,9 +41,16 @@ def run(args) -> int:
 
     import jax
 
+    from bicl.optimum import known_optimum
     from bicl.reference import reference
 
-    result = {"env": args.env, **reference(env, jax.random.PRNGKey(args.seed), args.episodes)}
+    known = known_optimum(env)
+    result = {
+        "env": args.env,
+        **reference(env, jax.random.PRNGKey(args.seed), args.episodes, optimum=not args.no_optimum),
+    }
+    if args.no_optimum:
+        result["optimum"] = known
     if args.json:
         print(json.dumps(result))
         return 0
@@ -59,7 +72,16 @@ def run(args) -> int:
     table.add_row(
         "optimum",
         "n/a" if opt is None else f"{opt:.2f}",
-        "exact centralised optimum (n/a: too large or random start)",
+        "exact centralised optimum, "
+        + (
+            "from the shipped table"
+            if known is not None
+            else "skipped (--no-optimum)"
+            if args.no_optimum
+            else "n/a: too large or random start"
+            if opt is None
+            else "solved now"
+        ),
     )
     console().print(table)
     return 0
