@@ -113,11 +113,13 @@ class DDPG:
         self.env, self.codec, self.cfg, self.gamma = env, codec, cfg, gamma
         self.actor = PerRobot(MLP(cfg.hidden, codec.raw_dim, out_scale=0.1), env.n_robots)
         self.critic = MLP(cfg.hidden, 1)
-        self.actor_tx = optax.chain(
-            optax.clip_by_global_norm(cfg.grad_clip), optax.adam(cfg.actor_lr)
+        # flatten: one fused Adam update over a single vector instead of one per leaf (the
+        # same arithmetic, far fewer small XLA CPU ops on the per-step update path)
+        self.actor_tx = optax.flatten(
+            optax.chain(optax.clip_by_global_norm(cfg.grad_clip), optax.adam(cfg.actor_lr))
         )
-        self.critic_tx = optax.chain(
-            optax.clip_by_global_norm(cfg.grad_clip), optax.adam(cfg.critic_lr)
+        self.critic_tx = optax.flatten(
+            optax.chain(optax.clip_by_global_norm(cfg.grad_clip), optax.adam(cfg.critic_lr))
         )
         self.critic_in = env.state_dim + env.n_robots * codec.feature_dim
 

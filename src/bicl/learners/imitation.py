@@ -41,7 +41,7 @@ class Imitation:
             raise ValueError(f"unknown imitation loss {cfg.loss!r}")
         self.env, self.cfg = env, cfg
         self.net = PerRobot(MLP(cfg.hidden, env.n_guards, out_scale=0.1), env.n_robots)
-        self.opt = optax.adam(cfg.lr)
+        self.opt = optax.flatten(optax.adam(cfg.lr))  # one fused update (fewer XLA ops)
         self.in_dim = env.obs_dim + (env.n_robots + 1) * move_feature_dim(env)
 
     def init(self, key: jax.Array) -> ImitationState:
