@@ -620,16 +620,16 @@ def known_optimum(env: Environment) -> float | None:
     return None if entry is None else float(entry["team_return"])
 
 
-def optimum_return(env: Environment, *, compute: bool = True, **limits: int) -> float | None:
+def optimum_return(env: Environment, **limits: int) -> float | None:
     """``exact_optimum(env).team_return``, or ``None`` when the instance is too large
     (``TooLargeError``) or has no exact optimum here (a random start, another task).
 
-    The shipped table (:func:`known_optimum`) answers first; otherwise, with ``compute``, the
-    value is computed and cached per process on the environment's parameters.
+    The shipped table (:func:`known_optimum`) answers first; otherwise the value is computed
+    and cached per process on the environment's parameters.
     ``limits`` are passed on (``max_states``, ``max_pairs``, ``max_evals``).
     """
     known = known_optimum(env)
-    if known is not None or not compute:
+    if known is not None:
         return known
     key = (_env_key(env), tuple(sorted(limits.items())))
     if key not in _VALUE_CACHE:
