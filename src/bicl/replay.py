@@ -1,19 +1,118 @@
-"""FIFO experience replay (flashbax item buffer) shared by every off-policy learner."""
+"""FIFO experience replay (flashbax) shared by every off-policy learner.
+
+``n_step = 1`` is a buffer of single transitions. ``n_step > 1`` keeps each env's transitions
+in time order (a flashbax trajectory buffer) and turns every sampled window of ``n`` steps into
+one n-step transition (:func:`nstep_transition`): the discounted reward of the steps that belong
+to the sampled step's episode, the state to bootstrap from and its discount ``gamma^m``. Both
+kinds have the same ``init / add / can_sample / sample`` interface, so the collection loop does
+not know which one it fills.
+"""
 
 from __future__ import annotations
 
+import math
+from typing import Any
+
 import flashbax as fbx
+import jax
+import jax.numpy as jnp
+from flax import struct
 
 
-def make_replay(capacity: int, min_size: int, batch_size: int, add_batch: bool = True):
-    """A FIFO buffer of single transitions; ``add`` takes a leading batch axis of envs.
+def make_replay(
+    capacity: int,
+    min_size: int,
+    batch_size: int,
+    add_batch: bool = True,
+    *,
+    n_step: int = 1,
+    n_envs: int = 1,
+    gamma: float = 1.0,
+):
+    """A FIFO buffer; ``add`` takes a leading batch axis of envs (``n_envs`` of them).
 
     Transitions are whole pytrees (env states included), so a learner can recompute any
     observation or mask it needs from the stored states instead of the buffer knowing about it.
+    With ``n_step > 1`` transitions must carry ``valid`` and ``ended`` (bool: the episode is
+    over after this step) and samples gain a ``discount`` key (see :func:`nstep_transition`).
     """
-    return fbx.make_item_buffer(
-        max_length=capacity,
-        min_length=min_size,
-        sample_batch_size=batch_size,
-        add_batches=add_batch,
+    if n_step < 1:
+        raise ValueError(f"n_step must be >= 1, got {n_step}")
+    if n_step == 1:
+        return fbx.make_item_buffer(
+            max_length=capacity,
+            min_length=min_size,
+            sample_batch_size=batch_size,
+            add_batches=add_batch,
+        )
+    return NStepReplay(capacity, min_size, batch_size, n_envs, n_step, gamma)
+
+
+@struct.dataclass
+class NStepSample:
+    experience: dict
+
+
+def nstep_transition(seq: dict, gamma: float) -> dict:
+    """One n-step transition per window of ``seq`` (leaves ``[B, n, ...]``, time order).
+
+    Step ``k`` of a window counts when it is valid and no earlier step of the window ended its
+    episode, so a window never reaches into the next episode. With ``m`` counted steps the
+    result has the first step's fields, ``reward = sum_k gamma^k r_k`` over counted steps,
+    ``next_state`` and ``terminated`` of the last counted step, and ``discount = gamma^m``
+    (the TD target is ``reward + discount (1 - terminated) Q(next_state)``).
+    """
+    valid, ended = seq["valid"], seq["ended"]
+    b, n = valid.shape
+    before = jnp.concatenate([jnp.ones((b, 1), bool), ~ended[:, :-1]], axis=1)
+    counted = jnp.cumprod(valid & before, axis=1).astype(bool)
+    m = counted.sum(axis=1)
+    powers = gamma ** jnp.arange(n, dtype=jnp.float32)
+    reward = jnp.sum(jnp.where(counted, powers * seq["reward"], 0.0), axis=1)
+    last = jnp.maximum(m - 1, 0)
+
+    def at_last(x):
+        idx = last.reshape((b,) + (1,) * (x.ndim - 1))
+        return jnp.take_along_axis(x, idx, axis=1)[:, 0]
+
+    out = jax.tree.map(lambda x: x[:, 0], seq)
+    out.update(
+        reward=reward.astype(seq["reward"].dtype),
+        next_state=jax.tree.map(at_last, seq["next_state"]),
+        terminated=at_last(seq["terminated"]),
+        discount=(gamma ** m.astype(jnp.float32)),
     )
+    return out
+
+
+class NStepReplay:
+    """n-step replay over a flashbax trajectory buffer (one time-ordered row per env)."""
+
+    def __init__(self, capacity: int, min_size: int, batch_size: int, n_envs: int, n: int, gamma):
+        self.n, self.gamma = n, gamma
+        self._buf = fbx.make_trajectory_buffer(
+            add_batch_size=n_envs,
+            sample_batch_size=batch_size,
+            sample_sequence_length=n,
+            period=1,
+            min_length_time_axis=max(math.ceil(min_size / n_envs), n),
+            max_size=capacity,
+        )
+
+    def init(self, template: Any):
+        return self._buf.init(template)
+
+    def add(self, state, batch: dict):
+        return self._buf.add(state, jax.tree.map(lambda x: x[:, None], batch))
+
+    def can_sample(self, state) -> jax.Array:
+        return self._buf.can_sample(state)
+
+    def sample(self, state, key: jax.Array) -> NStepSample:
+        seq = self._buf.sample(state, key).experience
+        return NStepSample(experience=nstep_transition(seq, self.gamma))
+
+
+def discount(batch: dict, gamma: float):
+    """The bootstrap discount of a sampled batch: ``gamma`` or its n-step ``discount``."""
+    return batch["discount"] if "discount" in batch else gamma

@@ -41,7 +41,14 @@ class OffPolicyBaseline(Algorithm):
         super().__init__(env, train, cfg)
         self.learner = self.make_learner()
         t = train
-        self.buffer = make_replay(t.buffer_size, max(t.warmup, 1), t.batch_size)
+        self.buffer = make_replay(
+            t.buffer_size,
+            max(t.warmup, 1),
+            t.batch_size,
+            n_step=self.learner.cfg.n_step,
+            n_envs=t.n_envs,
+            gamma=t.gamma,
+        )
         self.loop = OffPolicyLoop(
             env,
             t.n_envs,
@@ -81,6 +88,7 @@ class OffPolicyBaseline(Algorithm):
             "next_state": s,
             "terminated": jnp.zeros((), bool),
             "valid": jnp.zeros((), bool),
+            "ended": jnp.zeros((), bool),
             **extra,
         }
         return jax.tree.map(jnp.zeros_like, sample)

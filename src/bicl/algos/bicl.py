@@ -65,7 +65,14 @@ class BiCL(Algorithm):
             self.upper_key = "option"
             self.upper_losses = ("td_loss",)
         self.eta = Imitation(env, self.cfg.imitation)
-        self.buffer = make_replay(train.buffer_size, max(train.warmup, 1), train.batch_size)
+        self.buffer = make_replay(
+            train.buffer_size,
+            max(train.warmup, 1),
+            train.batch_size,
+            n_step=self.upper.cfg.n_step,
+            n_envs=train.n_envs,
+            gamma=train.gamma,
+        )
 
     # -- state ------------------------------------------------------------------------------
     def _sample_transition(self) -> dict:
@@ -85,6 +92,7 @@ class BiCL(Algorithm):
             "next_state": s,
             "terminated": jnp.zeros((), bool),
             "valid": jnp.zeros((), bool),
+            "ended": jnp.zeros((), bool),
             self.upper_key: extra,
         }
 

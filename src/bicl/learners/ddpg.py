@@ -17,6 +17,7 @@ from flax import struct
 
 from bicl.envs.protocol import ContinuousMoves, Environment
 from bicl.networks import MLP, PerRobot, soft_update
+from bicl.replay import discount
 
 
 class DDPGCodec(Protocol):
@@ -93,6 +94,8 @@ class DDPGConfig:
     # and actor / target updates every ``policy_delay`` critic updates
     twin_critic: bool = struct.field(pytree_node=False, default=True)
     policy_delay: int = struct.field(pytree_node=False, default=2)
+    # n-step TD targets for the critics (1 = one-step); see bicl.replay.nstep_transition
+    n_step: int = struct.field(pytree_node=False, default=1)
 
 
 @struct.dataclass
@@ -187,7 +190,8 @@ class DDPG:
             batch["next_state"], nf
         )
         not_term = 1.0 - batch["terminated"].astype(jnp.float32)
-        target = jax.lax.stop_gradient(batch["reward"] + self.gamma * not_term * q_next)
+        gamma = discount(batch, self.gamma)
+        target = jax.lax.stop_gradient(batch["reward"] + gamma * not_term * q_next)
 
         def critic_loss(cp):
             q = jax.vmap(lambda s, f: self.qs(cp, s, f))(batch["state"], batch["feats"])

@@ -17,6 +17,7 @@ from flax import struct
 
 from bicl.envs.protocol import DiscreteMoves, Environment
 from bicl.networks import MLP, PerRobot, QMixer, masked_logits, soft_update
+from bicl.replay import discount
 
 
 class QMIXCodec(Protocol):
@@ -59,6 +60,10 @@ class QMIXConfig:
     eps_decay_episodes: int = struct.field(pytree_node=False, default=3000)
     grad_clip: float = struct.field(pytree_node=False, default=10.0)
     updates_per_step: int = struct.field(pytree_node=False, default=2)  # when TrainConfig says 0
+    # n-step TD targets (1 = one-step Q-learning; see bicl.replay.nstep_transition): on
+    # dense_3_10 graph 2, 2000 episodes, Bi-CL's T-Reward per seed was -30/-30/-32 at n = 1,
+    # -19.5/-16.8/-13.8 at n = 5 and -18.3/-32.5/-24.3 at n = 10 (docs/baselines.md)
+    n_step: int = struct.field(pytree_node=False, default=5)
 
 
 @struct.dataclass
@@ -126,7 +131,8 @@ class QMIX:
         next_a = jax.vmap(lambda s: self.greedy_options(qs, s))(batch["next_state"])
         q_next = jax.vmap(lambda s, a: self.q_tot(qs.target, s, a))(batch["next_state"], next_a)
         not_term = 1.0 - batch["terminated"].astype(jnp.float32)
-        target = jax.lax.stop_gradient(batch["reward"] + self.gamma * not_term * q_next)
+        gamma = discount(batch, self.gamma)
+        target = jax.lax.stop_gradient(batch["reward"] + gamma * not_term * q_next)
 
         def loss_fn(p):
             q = jax.vmap(lambda s, a: self.q_tot(p, s, a))(batch["state"], batch["option"])

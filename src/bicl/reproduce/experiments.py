@@ -41,6 +41,8 @@ PAPER_PENALTY_RATE = 2e-3
 PAPER_H = 3000.0
 #: episode budgets (see the module docstring for why)
 ROUTE_EPISODES = 6000
+# algorithms with a QMIX learner (config group ``qmix``) whose epsilon scales with the budget
+EPSILON_ALGOS = ("bicl", "qmix")
 GRAPH_EPISODES = 10000
 #: the route presets of Table I and the route comparison figure, in the paper's row order
 ROUTE_PRESETS: tuple[str, ...] = ("N3_M3", "N4_M4", "N5_M4", "N5_M4*")
@@ -97,11 +99,15 @@ class Settings:
             return self.episodes
         return QUICK.episodes if self.quick else default
 
-    def train_config(self, episodes: int, default: int = ROUTE_EPISODES) -> dict[str, Any]:
-        """The runner ``config=`` of a cell with ``episodes`` episodes (the target's paper
-        budget is ``default``). A budget other than the paper's scales the schedule with it
-        (``h = 3000 E / default``, ``penalty_rate = 2e-3 default / E``), so ``c_k`` follows
-        the paper's S-curve over the run instead of never rising."""
+    def train_config(
+        self, episodes: int, default: int = ROUTE_EPISODES, algo: str = "bicl"
+    ) -> dict[str, Any]:
+        """The runner ``config=`` of a cell of ``algo`` with ``episodes`` episodes (the
+        target's paper budget is ``default``). A budget other than the paper's scales the
+        schedule with it (``h = 3000 E / default``, ``penalty_rate = 2e-3 default / E``), so
+        ``c_k`` follows the paper's S-curve over the run instead of never rising. QMIX's
+        epsilon (Bi-CL's graph upper level and the QMIX baseline) decays over
+        ``min(3000, E / 2)`` episodes, so a short run is not still exploring at its end."""
         scale = default / episodes
         schedule = {"penalty_rate": PAPER_PENALTY_RATE * scale, "h": PAPER_H / scale}
         if not self.quick:
@@ -116,6 +122,10 @@ class Settings:
                 "h": PAPER_H / scale,
                 "reference": QUICK.reference,
             }
+        from bicl.learners.qmix import QMIXConfig  # lazy: jax
+
+        if algo in EPSILON_ALGOS and episodes // 2 < QMIXConfig.eps_decay_episodes:
+            cfg["qmix.eps_decay_episodes"] = max(episodes // 2, 1)
         cfg.update(self.config or {})
         return cfg
 
@@ -315,7 +325,7 @@ def _route_cell(target, name, preset, algo, c, settings) -> Cell:
         seeds=settings.resolved_seeds(),
         seed=settings.seed,
         episodes=episodes,
-        config=settings.train_config(episodes),
+        config=settings.train_config(episodes, ROUTE_EPISODES, algo),
         overrides=dict(settings.overrides or {}),
         meta={"preset": preset},
     )
@@ -374,7 +384,6 @@ def _table2(settings: Settings) -> list[Cell]:
     if not 1 <= n_graphs <= GRAPHS_PER_CONFIG:
         raise BiclError(f"--graphs must be in [1, {GRAPHS_PER_CONFIG}], got {n_graphs}")
     episodes = settings.budget(GRAPH_EPISODES)
-    config = settings.train_config(episodes, GRAPH_EPISODES)
     cells = []
     for density, robots, nodes in _graph_configs(settings):
         cfg_name = graph_config_name(density, robots, nodes)
@@ -390,7 +399,7 @@ def _table2(settings: Settings) -> list[Cell]:
                         seeds=settings.resolved_seeds(),
                         seed=settings.seed,
                         episodes=episodes,
-                        config=config,
+                        config=settings.train_config(episodes, GRAPH_EPISODES, algo),
                         overrides=dict(settings.overrides or {}),
                         meta={"density": density, "robots": robots, "nodes": nodes, "graph": i},
                     )

@@ -4,7 +4,8 @@ One iteration runs ``n_envs`` episodes in lock-step (a ``while_loop`` until ever
 or the horizon is reached); at every step it stores the transitions in the FIFO replay buffer and
 performs ``updates_per_step`` learner updates (Algorithm 1 makes one per transition). Steps of
 episodes that already ended are stored with ``valid = False`` (the buffer takes fixed-size
-batches) and carry zero weight in every loss.
+batches) and carry zero weight in every loss; ``ended`` marks the last step of an episode (what
+an n-step buffer needs to keep windows inside one episode).
 """
 
 from __future__ import annotations
@@ -94,6 +95,7 @@ class OffPolicyLoop:
         out = jax.vmap(lambda es, a, g: step(env, es, a, g))(s, x, y)
         shaped = out.reward + jax.vmap(lambda a, b: env.shaping(a, b, gamma))(s, out.next_state)
         valid = ~over
+        ended = jax.vmap(lambda es: episode_over(env, es))(out.next_state)
         transition = {
             "state": s,
             "x": x,
@@ -104,6 +106,7 @@ class OffPolicyLoop:
             if self.bootstrap_truncation
             else out.terminated | out.truncated,
             "valid": valid,
+            "ended": ended,
             **extra,
         }
         st = st.replace(buffer=buffer.add(st.buffer, transition))
@@ -119,7 +122,7 @@ class OffPolicyLoop:
         )
         ret = ret + jnp.where(valid, out.reward, 0.0)
         length = length + valid
-        over = over | jax.vmap(lambda es: episode_over(env, es))(out.next_state)
+        over = over | ended
         return st, s, over, t + 1, ret, length, loss_sum, n_upd + learned, k
 
     def finish(self, carry) -> tuple[Any, dict]:

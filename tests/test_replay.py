@@ -1,0 +1,122 @@
+"""n-step replay: windows reduced to n-step transitions, checked against a plain loop."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import bicl
+from bicl.algos.base import HParams, TrainConfig
+from bicl.algos.qmix import QMIXBaseline
+from bicl.replay import make_replay, nstep_transition
+
+
+def _plain_nstep(reward, valid, ended, terminated, gamma):
+    """One window by hand: walk forward until a step is invalid or the previous one ended."""
+    g, m = 0.0, 0
+    for k in range(len(reward)):
+        if not valid[k] or (k > 0 and ended[k - 1]):
+            break
+        g += gamma**k * reward[k]
+        m += 1
+    last = max(m - 1, 0)
+    return g, m, last, bool(terminated[last])
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    n=st.integers(1, 6),
+    b=st.integers(1, 4),
+    gamma=st.floats(0.5, 1.0),
+    seed=st.integers(0, 2**31 - 1),
+)
+def test_nstep_transition_matches_plain_loop(n, b, gamma, seed):
+    rng = np.random.default_rng(seed)
+    reward = rng.normal(size=(b, n)).astype(np.float32)
+    valid = rng.random((b, n)) < 0.8
+    ended = rng.random((b, n)) < 0.3
+    terminated = ended & (rng.random((b, n)) < 0.5)
+    seq = {
+        "state": jnp.arange(b * n, dtype=jnp.float32).reshape(b, n),
+        "next_state": {"pos": jnp.asarray(rng.normal(size=(b, n, 3)), jnp.float32)},
+        "reward": jnp.asarray(reward),
+        "valid": jnp.asarray(valid),
+        "ended": jnp.asarray(ended),
+        "terminated": jnp.asarray(terminated),
+    }
+    out = nstep_transition(seq, gamma)
+    for i in range(b):
+        g, m, last, term = _plain_nstep(reward[i], valid[i], ended[i], terminated[i], gamma)
+        np.testing.assert_allclose(out["reward"][i], g, rtol=1e-5, atol=1e-5)
+        np.testing.assert_allclose(out["discount"][i], gamma**m, rtol=1e-5)
+        want_next = seq["next_state"]["pos"][i, last]
+        np.testing.assert_array_equal(out["next_state"]["pos"][i], want_next)
+        assert bool(out["terminated"][i]) == term
+        assert float(out["state"][i]) == i * n  # the first step's own fields
+        assert bool(out["valid"][i]) == bool(valid[i, 0])
+
+
+def test_nstep_buffer_windows_stay_in_order_and_in_episode():
+    """Through the flashbax buffer: 2 envs, episodes of 3 steps; every sampled window's return
+    is the discounted sum of its own episode's remaining rewards (at most n of them)."""
+    n, gamma, n_envs = 4, 0.9, 2
+    buf = make_replay(1000, 8, 64, n_step=n, n_envs=n_envs, gamma=gamma)
+
+    def tr(t, env_reward):
+        return {
+            "state": jnp.full((n_envs,), t, jnp.int32),
+            "reward": env_reward,
+            "next_state": jnp.full((n_envs,), t + 1, jnp.int32),
+            "valid": jnp.ones((n_envs,), bool),
+            "ended": jnp.full((n_envs,), t % 3 == 2),
+            "terminated": jnp.full((n_envs,), t % 3 == 2),
+        }
+
+    state = buf.init(jax.tree.map(lambda x: x[0], tr(0, jnp.zeros(n_envs))))
+    for t in range(30):
+        state = buf.add(state, tr(t, jnp.asarray([t, 100 + t], jnp.float32)))
+    assert bool(buf.can_sample(state))
+    batch = buf.sample(state, jax.random.PRNGKey(0)).experience
+    for t0, g, nxt, disc in zip(
+        np.asarray(batch["state"]),
+        np.asarray(batch["reward"]),
+        np.asarray(batch["next_state"]),
+        np.asarray(batch["discount"]),
+        strict=True,
+    ):
+        steps = range(t0, (t0 // 3) * 3 + 3)  # to the end of t0's episode
+        base = g - sum(gamma ** (k - t0) * k for k in steps)
+        offset = sum(gamma ** (k - t0) * 100 for k in steps)
+        assert abs(base) < 1e-3 or abs(base - offset) < 1e-3  # env 0 or env 1
+        assert nxt == steps[-1] + 1
+        np.testing.assert_allclose(disc, gamma ** len(steps), rtol=1e-6)
+
+
+def test_bad_n_step_is_a_value_error():
+    with pytest.raises(ValueError, match="n_step"):
+        make_replay(100, 1, 8, n_step=0)
+
+
+def test_qmix_nstep_target_uses_the_buffer_discount():
+    """QMIX's TD target is reward + discount * Q_target(next) with the n-step discount."""
+    env = bicl.make("route/N3_M3")
+    algo = QMIXBaseline(env, TrainConfig(batch_size=4, warmup=1))
+    learner = algo.learner
+    st_ = algo.init(jax.random.PRNGKey(1), HParams())
+    s = env.reset(jax.random.PRNGKey(0))
+    batch = jax.tree.map(lambda x: jnp.stack([x] * 4), algo._template(st_.learner))
+    batch["state"], batch["next_state"] = (jax.tree.map(lambda x: jnp.stack([x] * 4), s),) * 2
+    batch["valid"] = jnp.ones(4, bool)
+    batch["reward"] = jnp.asarray([0.0, 1.0, 2.0, 3.0])
+    batch["discount"] = jnp.asarray([0.0, 0.5, 1.0, 0.25])
+    q = learner.q_tot(st_.learner.params, s, batch["option"][0])
+    qa = learner.greedy_options(st_.learner, s)
+    q_next = learner.q_tot(st_.learner.target, s, qa)
+    target = batch["reward"] + batch["discount"] * q_next
+    want = float(jnp.mean((q - target) ** 2))
+    _, info = learner.update(st_.learner, batch, jax.random.PRNGKey(2))
+    np.testing.assert_allclose(float(info["td_loss"]), want, rtol=1e-5)
