@@ -76,6 +76,28 @@ def test_actor_and_targets_move_every_policy_delay_updates():
     assert int(st.updates) == 7
 
 
+def test_static_phase_equals_the_run_time_delay():
+    """Updates told their phase (skipping the discarded actor work) give the same states as
+    updates that decide from the counter at run time."""
+    env, ddpg = _learner(policy_delay=2)
+    st_dyn = st_static = ddpg.init(jax.random.PRNGKey(0))
+    update = jax.jit(ddpg.update, static_argnums=3)
+    for k in range(6):
+        batch = _batch(env, jax.random.PRNGKey(100 + k))
+        key = jax.random.PRNGKey(10 + k)
+        st_dyn, l_dyn = update(st_dyn, batch, key, None)
+        st_static, l_static = update(st_static, batch, key, k % 2)
+        for a, b in zip(jax.tree.leaves(st_dyn), jax.tree.leaves(st_static), strict=True):
+            # equal up to float rounding (XLA fuses the two programs differently)
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6, atol=1e-7)
+        assert float(l_static["critic_loss"]) == pytest.approx(float(l_dyn["critic_loss"]))
+        if k % 2 == 0:  # actor steps report policy_delay x the actor loss, the others 0
+            want = 2 * float(l_dyn["actor_loss"])
+            assert float(l_static["actor_loss"]) == pytest.approx(want, rel=1e-5)
+        else:
+            assert float(l_static["actor_loss"]) == 0.0
+
+
 def test_exploration_mixes_gaussian_noise_and_uniform_draws():
     env, _ = _learner()
     codec = VelocityCodec(env)

@@ -96,7 +96,7 @@ class NStepReplay:
             sample_sequence_length=n,
             period=1,
             min_length_time_axis=max(math.ceil(min_size / n_envs), n),
-            max_size=capacity,
+            max_length_time_axis=max(capacity // n_envs, n),  # capacity transitions in all
         )
 
     def init(self, template: Any):

@@ -59,6 +59,7 @@ class OffPolicyBaseline(Algorithm):
             self.loss_names,
             t.updates_per_step or self.learner.cfg.updates_per_step,
             t.bootstrap_truncation,
+            self.learner.update_period,
         )
 
     @abc.abstractmethod
@@ -69,8 +70,8 @@ class OffPolicyBaseline(Algorithm):
         (x, y), extra = self.learner.explore(st.learner, env_state, key, st.episode)
         return x, y, {self.extra_key: extra}
 
-    def _learn(self, st: OffPolicyState, batch: dict, key):
-        learner, losses = self.learner.update(st.learner, batch, key)
+    def _learn(self, st: OffPolicyState, batch: dict, key, phase=None):
+        learner, losses = self.learner.update(st.learner, batch, key, phase)
         return st.replace(learner=learner), losses
 
     def _template(self, learner_state) -> dict:

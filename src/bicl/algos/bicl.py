@@ -131,8 +131,8 @@ class BiCL(Algorithm):
             y = self._lower_level(st, hp, env_state, x)
             return x, y, {self.upper_key: extra}
 
-        def learn(st, batch, k):
-            upper, losses = self.upper.update(st.upper, batch, k)
+        def learn(st, batch, k, phase):
+            upper, losses = self.upper.update(st.upper, batch, k, phase)
             eta, eta_loss = self.eta.update(
                 st.eta, batch["state"], batch["x"], batch["y"], batch["valid"]
             )
@@ -150,6 +150,7 @@ class BiCL(Algorithm):
             names,
             t.updates_per_step or self.upper.cfg.updates_per_step,
             t.bootstrap_truncation,
+            self.upper.update_period,
         )
 
     def iteration(self, state: BiCLState, hp: HParams, key: jax.Array):

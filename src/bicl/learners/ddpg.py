@@ -173,9 +173,22 @@ class DDPG:
         """The value the actors ascend (the first critic)."""
         return self.qs(critic_params, state, feats)[0]
 
-    def update(self, ds: DDPGState, batch: dict, key: jax.Array):
-        """One critic and one actor step on a batch with keys ``state, feats, reward,
-        next_state, terminated, valid``. Returns the new state and losses."""
+    @property
+    def update_period(self) -> int:
+        """Updates per actor step (the loop groups updates by this cycle)."""
+        return max(self.cfg.policy_delay, 1)
+
+    def update(self, ds: DDPGState, batch: dict, key: jax.Array, phase: int | None = None):
+        """One critic step and (every ``policy_delay``-th update) one actor step on a batch
+        with keys ``state, feats, reward, next_state, terminated, valid``. Returns the new
+        state and losses.
+
+        ``phase`` (static, ``updates mod policy_delay`` when the caller knows it) lets the
+        update skip the actor's work on the updates where it would be discarded; ``None``
+        decides from ``ds.updates`` at run time (computing, then discarding, the actor step).
+        Both give bit-identical states. With ``phase`` the reported actor loss is scaled by
+        ``policy_delay`` on actor steps and 0 otherwise, so its mean over a cycle is the mean
+        actor loss."""
         env = self.env
         w = batch["valid"].astype(jnp.float32)
         norm = jnp.maximum(w.sum(), 1.0)
@@ -210,11 +223,17 @@ class DDPG:
             q, reg = jax.vmap(one)(batch["state"], jax.random.split(k_pol, B))
             return (-jnp.sum(w * q) + self.cfg.preact_reg * jnp.sum(w * reg)) / norm
 
+        period = self.update_period
+        if phase is not None and phase != 0:  # a critic-only update of the cycle
+            new = ds.replace(critic=critic, critic_opt=c_opt, updates=ds.updates + 1)
+            return new, {"critic_loss": c_loss, "actor_loss": jnp.zeros_like(c_loss)}
         a_loss, a_grad = jax.value_and_grad(actor_loss)(ds.actor)
         a_upd, a_opt = self.actor_tx.update(a_grad, ds.actor_opt, ds.actor)
         actor = optax.apply_updates(ds.actor, a_upd)
+        if phase is not None:
+            a_loss = a_loss * period
         # delayed policy: actor and both targets move every policy_delay-th update only
-        move = (ds.updates % max(self.cfg.policy_delay, 1)) == 0
+        move = True if phase is not None else (ds.updates % period) == 0
 
         def pick(new_tree, old_tree):
             return jax.tree.map(lambda a, b: jnp.where(move, a, b), new_tree, old_tree)

@@ -123,9 +123,12 @@ class QMIX:
         chosen = jnp.take_along_axis(u, a[:, None], axis=1)[:, 0]
         return self.mixer.apply(params["mixer"], chosen, self.env.state_vector(state))
 
-    def update(self, qs: QMIXState, batch: dict, key: jax.Array):
+    #: updates form no cycle (see OffPolicyLoop)
+    update_period = 1
+
+    def update(self, qs: QMIXState, batch: dict, key: jax.Array, phase: int | None = None):
         """One TD step (double-Q targets) on a batch with keys ``state, option, reward,
-        next_state, terminated, valid``."""
+        next_state, terminated, valid`` (and ``discount`` from an n-step buffer)."""
         w = batch["valid"].astype(jnp.float32)
         norm = jnp.maximum(w.sum(), 1.0)
         next_a = jax.vmap(lambda s: self.greedy_options(qs, s))(batch["next_state"])

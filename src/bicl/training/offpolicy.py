@@ -27,10 +27,14 @@ class OffPolicyLoop:
         state: learner state with fields ``buffer`` (flashbax state) and ``episode``.
         act: ``(state, env_state, key) -> (x, y, extra)`` for one env (vmapped here); ``extra``
             is stored in the transition (e.g. critic features, option indices).
-        learn: ``(state, batch, key) -> (state, losses)`` on a sampled batch.
+        learn: ``(state, batch, key, phase) -> (state, losses)`` on a sampled batch; ``phase``
+            is ``u mod update_period`` of the update's index ``u`` (a Python int), or None
+            when updates are not grouped.
         loss_names: keys of ``losses`` (for zero-initialised accumulators).
         updates_per_step: learner updates after each lock-step env step (each on a fresh batch).
         bootstrap_truncation: if False, a time-limit end is stored as terminal.
+        update_period: the learner's update cycle (DDPG: ``policy_delay``); when it divides
+            ``updates_per_step`` updates are grouped by phase (see ``learn``).
     """
 
     def __init__(
@@ -44,11 +48,13 @@ class OffPolicyLoop:
         loss_names: tuple[str, ...],
         updates_per_step: int = 1,
         bootstrap_truncation: bool = True,
+        update_period: int = 1,
     ):
         self.env, self.n_envs, self.gamma, self.buffer = env, n_envs, gamma, buffer
         self.act, self.learn, self.loss_names = act, learn, loss_names
         self.updates_per_step = updates_per_step
         self.bootstrap_truncation = bootstrap_truncation
+        self.update_period = max(int(update_period), 1)
 
     def _zeros(self) -> dict:
         return {name: jnp.zeros(()) for name in self.loss_names}
@@ -76,14 +82,21 @@ class OffPolicyLoop:
 
     def _learn_many(self, st, key):
         buffer, names, n = self.buffer, self.loss_names, self.updates_per_step
+        period = self.update_period if n % self.update_period == 0 else 1
 
-        def one(carry, k_u):
+        def group(carry, keys):
+            # `period` updates unrolled, each told its static phase (the learner may skip work
+            # that only some phases do, e.g. the delayed actor step)
             st_u, acc = carry
-            k_s, k_l = jax.random.split(k_u)
-            st_u, ls = self.learn(st_u, buffer.sample(st_u.buffer, k_s).experience, k_l)
-            return (st_u, {name: acc[name] + ls[name] / n for name in names}), None
+            for phase in range(period):
+                k_s, k_l = jax.random.split(keys[phase])
+                batch = buffer.sample(st_u.buffer, k_s).experience
+                st_u, ls = self.learn(st_u, batch, k_l, phase if period > 1 else None)
+                acc = {name: acc[name] + ls[name] / n for name in names}
+            return (st_u, acc), None
 
-        (st, losses), _ = jax.lax.scan(one, (st, self._zeros()), jax.random.split(key, n))
+        keys = jax.random.split(key, n).reshape(n // period, period, -1)
+        (st, losses), _ = jax.lax.scan(group, (st, self._zeros()), keys)
         return st, losses
 
     def body(self, carry) -> tuple:
