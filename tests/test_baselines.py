@@ -138,10 +138,13 @@ def test_gae_matches_plain_loop():
     assert np.all(np.asarray(adv)[~active] == 0.0)
 
 
-def test_qmix_baseline_mixer_is_monotonic():
-    """dQ_tot / dQ^i >= 0 for the baseline's mixer at states of its task."""
-    env = bicl.make("graph/dense_3_5/0")
+@pytest.mark.parametrize("env_name", ["graph/dense_3_5/0", "route/N3_M3"])
+def test_qmix_baseline_mixer_is_monotonic(env_name):
+    """dQ_tot / dQ^i >= 0 for the baseline's mixer at states of its task (the route mixer has
+    the LayerNorm state embedding, qmix.layer_norm = auto)."""
+    env = bicl.make(env_name)
     algo = get_algorithm("qmix")(env, _small_train(), _small_cfg("qmix"))
+    assert algo.learner.mixer.layer_norm == isinstance(env.move_space, ContinuousMoves)
     qmix = algo.learner
     params = qmix.init(jax.random.PRNGKey(0)).params["mixer"]
     states = _random_states(env, jax.random.PRNGKey(1), 16)
@@ -150,6 +153,13 @@ def test_qmix_baseline_mixer_is_monotonic():
         q = jax.random.normal(jax.random.PRNGKey(b), (env.n_robots,)) * 3.0
         grad = jax.grad(lambda qq, s=s: qmix.mixer.apply(params, qq, s))(q)
         assert np.all(np.asarray(grad) >= 0.0)
+
+
+def test_qmix_layer_norm_choice_is_checked():
+    with pytest.raises(BiclError, match="layer_norm must be auto, on or off"):
+        from bicl.training.runner import resolve
+
+        resolve("route/N3_M3", "qmix", episodes=200, config={"qmix.layer_norm": "maybe"})
 
 
 CASES = [

@@ -19,11 +19,13 @@ class MLP(nn.Module):
     hidden: Sequence[int]
     out: int
     out_scale: float = 1.0  # scale of the last layer's init (small for policy heads)
+    layer_norm: bool = False  # LayerNorm before each hidden ReLU
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         for width in self.hidden:
-            x = nn.relu(nn.Dense(width)(x))
+            x = nn.Dense(width)(x)
+            x = nn.relu(nn.LayerNorm()(x) if self.layer_norm else x)
         init = nn.initializers.variance_scaling(self.out_scale, "fan_avg", "uniform")
         return nn.Dense(self.out, kernel_init=init)(x)
 
@@ -50,9 +52,13 @@ class QMixer(nn.Module):
 
     n_agents: int
     embed: int = 32
+    # hypernetworks read a LayerNorm-ed ReLU embedding of the state instead of the raw state
+    layer_norm: bool = False
 
     @nn.compact
     def __call__(self, q: jax.Array, state: jax.Array) -> jax.Array:
+        if self.layer_norm:
+            state = nn.relu(nn.LayerNorm()(nn.Dense(self.embed)(state)))
         w1 = jnp.abs(nn.Dense(self.n_agents * self.embed)(state)).reshape(self.n_agents, self.embed)
         b1 = nn.Dense(self.embed)(state)
         w2 = jnp.abs(MLP((self.embed,), self.embed)(state))

@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from bicl.envs.protocol import DiscreteMoves, Environment
+from bicl.envs.protocol import ContinuousMoves, DiscreteMoves, Environment
 from bicl.networks import MLP, PerRobot, QMixer, masked_logits, soft_update
 from bicl.replay import discount
 
@@ -64,6 +64,10 @@ class QMIXConfig:
     # dense_3_10 graph 2, 2000 episodes, Bi-CL's T-Reward per seed was -30/-30/-32 at n = 1,
     # -19.5/-16.8/-13.8 at n = 5 and -18.3/-32.5/-24.3 at n = 10 (docs/baselines.md)
     n_step: int = struct.field(pytree_node=False, default=5)
+    # LayerNorm in the utility networks and the mixer's state embedding: "on", "off", or
+    # "auto" = on for continuous-move tasks only (the route: without it the mixer's TD error
+    # diverges; on the graph it made the QMIX baseline worse; docs/baselines.md)
+    layer_norm: str = struct.field(pytree_node=False, default="auto")
 
 
 @struct.dataclass
@@ -78,8 +82,12 @@ class QMIX:
 
     def __init__(self, env: Environment, codec: QMIXCodec, cfg: QMIXConfig, gamma: float):
         self.env, self.codec, self.cfg, self.gamma = env, codec, cfg, gamma
-        self.agent = PerRobot(MLP(cfg.hidden, codec.n_options), env.n_robots)
-        self.mixer = QMixer(env.n_robots, cfg.mixer_embed)
+        if cfg.layer_norm not in ("auto", "on", "off"):
+            raise ValueError(f"qmix.layer_norm must be auto, on or off, got {cfg.layer_norm!r}")
+        continuous = isinstance(env.move_space, ContinuousMoves)
+        ln = cfg.layer_norm == "on" or (cfg.layer_norm == "auto" and continuous)
+        self.agent = PerRobot(MLP(cfg.hidden, codec.n_options, layer_norm=ln), env.n_robots)
+        self.mixer = QMixer(env.n_robots, cfg.mixer_embed, layer_norm=ln)
         self.tx = optax.chain(optax.clip_by_global_norm(cfg.grad_clip), optax.adam(cfg.lr))
 
     def init(self, key: jax.Array) -> QMIXState:
