@@ -159,3 +159,22 @@ def test_bench_env_graph_cli_json(capsys):
 def test_bench_env_refuses_task_without_reference():
     with pytest.raises(BiclError, match="no Python/NumPy reference"):
         make_reference(object())  # chosen by type: neither a RouteEnv nor a GraphEnv
+
+
+def test_train_bench_drivers_do_the_same_work():
+    """The per-step reference and the compiled iteration run identical episodes: from one
+    state and key they end on the same learner parameters and buffer."""
+    from bicl.algos.base import HParams, TrainConfig
+    from bicl.algos.bicl import BiCL
+    from bicl.bench.train import drive_compiled, drive_per_step
+
+    env = bicl.make("route/N3_M3")
+    algo = BiCL(env, TrainConfig(episodes=16, eval_every=16, warmup=64, batch_size=32))
+    hp = HParams(c=10.0)
+    state = algo.init(jax.random.PRNGKey(0), hp)
+    loop = algo._loop(hp)
+    a, _ = drive_per_step(loop, state, jax.random.PRNGKey(1), 2)
+    b, _ = drive_compiled(loop, state, jax.random.PRNGKey(1), 2)
+    assert int(a.episode) == int(b.episode) == 16
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-4, atol=1e-5)

@@ -436,3 +436,23 @@ def test_cli_chooses_presets_and_graph_configurations(tmp_path, capsys):
     assert not out.exists()
     cells = TARGETS["table1"].cells(Settings(presets=("N5_M4*",)))
     assert {c.env for c in cells} == {"route/N5_M4*"}
+
+
+def test_short_budgets_scale_qmix_epsilon_for_qmix_learners_only():
+    from bicl.reproduce.experiments import Settings
+
+    short = Settings(episodes=2000)
+    assert short.train_config(2000, 10000, "qmix")["qmix.eps_decay_episodes"] == 1000
+    assert short.train_config(2000, 6000, "bicl")["qmix.eps_decay_episodes"] == 1000
+    assert "qmix.eps_decay_episodes" not in short.train_config(2000, 10000, "mappo")
+    assert "qmix.eps_decay_episodes" not in short.train_config(2000, 6000, "maddpg")
+    # the paper budgets keep the learner's own 3000-episode decay
+    assert "qmix.eps_decay_episodes" not in Settings().train_config(6000, 6000, "bicl")
+    assert "qmix.eps_decay_episodes" not in Settings().train_config(10000, 10000, "qmix")
+    # the keys a cell gets are valid configuration for its algorithm
+    from bicl.training.runner import resolve
+
+    plan = resolve(
+        "graph/dense_3_5/0", "qmix", episodes=2000, config=short.train_config(2000, 10000, "qmix")
+    )
+    assert plan.algo.learner.cfg.eps_decay_episodes == 1000

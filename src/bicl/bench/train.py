@@ -14,6 +14,7 @@ import jax
 from bicl.algos.base import HParams, TrainConfig
 from bicl.algos.bicl import BiCL
 from bicl.envs.protocol import Environment
+from bicl.training.offpolicy import OffPolicyLoop
 from bicl.training.trainer import init_runs, make_chunk, stack_hparams
 
 
@@ -25,8 +26,10 @@ def bench_train(
     reference_episodes: int = 64,
     seed: int = 0,
 ) -> dict:
-    """Time ``episodes`` of compiled Bi-CL training (one run, evaluation every ``eval_every``)
-    and ``reference_episodes`` of the Python-driven loop; report both rates and the ratio."""
+    """Time ``episodes`` of compiled Bi-CL training (one run, evaluation every ``eval_every``),
+    then, from its final state, ``reference_episodes`` of the Python-driven loop and the same
+    episodes (same keys) as one compiled program per iteration; ``ratio`` compares the last
+    two, which do identical work."""
     train = TrainConfig(episodes=episodes, eval_every=eval_every)
     algo = BiCL(env, train)
     hp = HParams(c=c)
@@ -44,32 +47,20 @@ def bench_train(
     run_s = time.perf_counter() - t1
     done = int(metrics["episode"][0])
 
-    # reference: the same loop body, one jitted call per lock-step env step
     loop = algo._loop(hp)
-    body = jax.jit(loop.body)
-    cond = jax.jit(loop.cond)
-    init = jax.jit(loop.init)
-    finish = jax.jit(loop.finish)
     state = jax.tree.map(lambda a: a[0], runs.algo)
     key = jax.random.PRNGKey(seed + 1)
-    # warm up (compile) on one iteration, then time
-    carry = init(state, key)
-    carry = body(carry)
-    jax.block_until_ready(carry)
-    t2 = time.perf_counter()
-    ref_done = 0
-    while ref_done < reference_episodes:
-        key, k = jax.random.split(key)
-        carry = init(state, k)
-        while bool(cond(carry)):
-            carry = body(carry)
-        state, _ = finish(carry)
-        ref_done += train.n_envs
-    jax.block_until_ready(state)
-    ref_s = time.perf_counter() - t2
+    iterations = max(reference_episodes // train.n_envs, 1)
+    _, ref_s = drive_per_step(loop, state, key, iterations)
+    # like for like: the same iterations (same state, same keys, so the same episodes) as one
+    # compiled program per iteration; the training rate above averages over the whole run,
+    # whose early episodes are longer
+    _, same_s = drive_compiled(loop, state, key, iterations)
+    ref_done = iterations * train.n_envs
 
     eps = done / run_s
     ref_eps = ref_done / ref_s
+    same_eps = ref_done / same_s
     return {
         "episodes": done,
         "compile_s": compile_s,
@@ -78,6 +69,35 @@ def bench_train(
         "episodes_per_s": eps,
         "reference_episodes": ref_done,
         "reference_episodes_per_s": ref_eps,
-        "ratio": eps / ref_eps,
+        "compiled_same_episodes_per_s": same_eps,
+        "ratio": same_eps / ref_eps,
         "final_t_reward": float(metrics["t_reward"][0]),
     }
+
+
+def drive_per_step(loop: OffPolicyLoop, state, key, iterations: int):
+    """``iterations`` of ``loop`` driven from Python, one jitted call per lock-step env step
+    (the reference); returns the final state and the seconds taken after a warm-up."""
+    body, cond = jax.jit(loop.body), jax.jit(loop.cond)
+    init, finish = jax.jit(loop.init), jax.jit(loop.finish)
+    jax.block_until_ready(body(init(state, key)))  # compile
+    t0 = time.perf_counter()
+    for _ in range(iterations):
+        key, k = jax.random.split(key)
+        carry = init(state, k)
+        while bool(cond(carry)):
+            carry = body(carry)
+        state, _ = finish(carry)
+    jax.block_until_ready(state)
+    return state, time.perf_counter() - t0
+
+
+def drive_compiled(loop: OffPolicyLoop, state, key, iterations: int):
+    """The same iterations as :func:`drive_per_step`, one compiled program per iteration."""
+    iterate = jax.jit(loop.__call__).lower(state, key).compile()
+    t0 = time.perf_counter()
+    for _ in range(iterations):
+        key, k = jax.random.split(key)
+        state, _ = iterate(state, k)
+    jax.block_until_ready(state)
+    return state, time.perf_counter() - t0

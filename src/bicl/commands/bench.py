@@ -144,10 +144,14 @@ def _train_rows(r: dict) -> list[tuple[str, str]]:
         ("  wall time (compile + train)", f"{r['compile_s']:.1f} s + {r['train_s']:.1f} s"),
         ("  final T-Reward", f"{r['final_t_reward']:.2f}"),
         (
-            f"same learner, Python loop per step ({r['reference_episodes']} episodes)",
+            f"then {r['reference_episodes']} episodes, Python loop per step",
             f"{r['reference_episodes_per_s']:,.2f} episodes/s",
         ),
-        ("ratio", f"{r['ratio']:.1f}x"),
+        (
+            "  the same episodes, one compiled program per iteration",
+            f"{r['compiled_same_episodes_per_s']:,.2f} episodes/s",
+        ),
+        ("ratio (same episodes)", f"{r['ratio']:.2f}x"),
     ]
 
 

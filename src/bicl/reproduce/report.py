@@ -223,8 +223,10 @@ def cell_entries(d: CellData, extras: dict, out: Path) -> list[dict]:
 
     cell = d.cell
     env_extra = extras.get(extras_key(cell), {})
-    optimum = env_extra.get("optimum")
-    naive = (d.summary.get("reference") or {}).get("naive", env_extra.get("naive"))
+    reference = d.summary.get("reference") or {}
+    # the run's own summary has the optimum when it was known at training time (table or small)
+    optimum = env_extra.get("optimum", reference.get("optimum"))
+    naive = reference.get("naive", env_extra.get("naive"))
     eps_per_s, steps_per_s = _throughput(d)
     rows = []
     for c in cell.c:
