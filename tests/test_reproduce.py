@@ -455,4 +455,4 @@ def test_short_budgets_scale_qmix_epsilon_for_qmix_learners_only():
     plan = resolve(
         "graph/dense_3_5/0", "qmix", episodes=2000, config=short.train_config(2000, 10000, "qmix")
     )
-    assert plan.algo.learner.cfg.eps_decay_episodes == 1000
+    assert plan.algo.cfg.qmix.eps_decay_episodes == 1000  # (the module stands BiCL in)
