@@ -48,6 +48,19 @@ def make_replay(
     return NStepReplay(capacity, min_size, batch_size, n_envs, n_step, gamma)
 
 
+def replay_for(train, n_step: int = 1):
+    """The replay buffer of a ``TrainConfig`` (capacity, warm-up, batch, envs, gamma) for a
+    learner with ``n_step`` targets: what every off-policy algorithm builds."""
+    return make_replay(
+        train.buffer_size,
+        max(train.warmup, 1),
+        train.batch_size,
+        n_step=n_step,
+        n_envs=train.n_envs,
+        gamma=train.gamma,
+    )
+
+
 @struct.dataclass
 class NStepSample:
     experience: dict

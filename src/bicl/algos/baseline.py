@@ -15,7 +15,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from bicl.algos.base import Algorithm, HParams
-from bicl.replay import make_replay
+from bicl.replay import replay_for
 from bicl.training.offpolicy import OffPolicyLoop
 
 
@@ -41,14 +41,7 @@ class OffPolicyBaseline(Algorithm):
         super().__init__(env, train, cfg)
         self.learner = self.make_learner()
         t = train
-        self.buffer = make_replay(
-            t.buffer_size,
-            max(t.warmup, 1),
-            t.batch_size,
-            n_step=self.learner.cfg.n_step,
-            n_envs=t.n_envs,
-            gamma=t.gamma,
-        )
+        self.buffer = replay_for(t, self.learner.cfg.n_step)
         self.loop = OffPolicyLoop(
             env,
             t.n_envs,

@@ -25,7 +25,7 @@ from bicl.envs.protocol import ContinuousMoves, Environment
 from bicl.learners.ddpg import DDPG, DDPGConfig, VelocityCodec
 from bicl.learners.imitation import Imitation, ImitationConfig
 from bicl.learners.qmix import QMIX, MoveCodec, QMIXConfig
-from bicl.replay import make_replay
+from bicl.replay import replay_for
 from bicl.solvers.lower_level import solve_guards
 from bicl.training.offpolicy import OffPolicyLoop
 
@@ -65,14 +65,7 @@ class BiCL(Algorithm):
             self.upper_key = "option"
             self.upper_losses = ("td_loss",)
         self.eta = Imitation(env, self.cfg.imitation)
-        self.buffer = make_replay(
-            train.buffer_size,
-            max(train.warmup, 1),
-            train.batch_size,
-            n_step=self.upper.cfg.n_step,
-            n_envs=train.n_envs,
-            gamma=train.gamma,
-        )
+        self.buffer = replay_for(train, self.upper.cfg.n_step)
 
     # -- state ------------------------------------------------------------------------------
     def _sample_transition(self) -> dict:
