@@ -186,7 +186,8 @@ class DDPG:
         ``phase`` (static, ``updates mod policy_delay`` when the caller knows it) lets the
         update skip the actor's work on the updates where it would be discarded; ``None``
         decides from ``ds.updates`` at run time (computing, then discarding, the actor step).
-        Both give bit-identical states. With ``phase`` the reported actor loss is scaled by
+        Both give the same states up to float rounding (XLA fuses the two programs
+        differently). With ``phase`` the reported actor loss is scaled by
         ``policy_delay`` on actor steps and 0 otherwise, so its mean over a cycle is the mean
         actor loss."""
         env = self.env
