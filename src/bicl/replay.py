@@ -102,7 +102,7 @@ class NStepReplay:
     """n-step replay over a flashbax trajectory buffer (one time-ordered row per env)."""
 
     def __init__(self, capacity: int, min_size: int, batch_size: int, n_envs: int, n: int, gamma):
-        self.n, self.gamma = n, gamma
+        self.gamma = gamma
         self._buf = fbx.make_trajectory_buffer(
             add_batch_size=n_envs,
             sample_batch_size=batch_size,
