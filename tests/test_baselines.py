@@ -258,3 +258,105 @@ def test_runner_run_directory(algo_name, env_name, overrides, tmp_path):
     assert len(s["params_sha256"]) == 64
     _, runs, history, _ = runner.load_run(res.out)
     assert history[-1]["episode"] == 16 and int(runs.algo.episode[0]) == 16
+
+
+@pytest.mark.parametrize("period", [0, 1, 3])
+def test_onpolicy_noise_period(period):
+    """``noise_period``: 1 hands ``act`` fresh step keys only; k > 1 one noise key per env for
+    each block of k steps; 0 one per env for the whole episode. Different envs never share."""
+    from bicl.training.onpolicy import OnPolicyLoop
+
+    env = bicl.make("route/N3_M3", max_steps=7)
+
+    def act(_, es, key, noise_key=None):
+        z = jax.random.normal(key if noise_key is None else noise_key, ())
+        x = jnp.full((env.n_robots,), 0.1)  # slow: no episode ends before the horizon
+        extra = {"z": z, "has_noise": jnp.asarray(noise_key is not None)}
+        return x, jnp.zeros((env.n_robots,), jnp.int32), extra
+
+    loop = OnPolicyLoop(env, 4, 0.99, act, lambda s, t, k: (s, {}), noise_period=period)
+    traj, _, _ = loop.collect(None, jax.random.PRNGKey(0))
+    z = np.asarray(traj["z"])  # [T, E]
+    assert bool(np.all(traj["has_noise"])) == (period != 1)
+    blocks = np.zeros(7) if period == 0 else np.arange(7) // period
+    for t in range(7):
+        for u in range(7):
+            assert np.all((z[t] == z[u]) == (blocks[t] == blocks[u])), (t, u)
+    assert len(np.unique(z[0])) == 4  # every env its own draw
+
+
+def test_gaussian_policy_noise_key_sets_the_offset():
+    """With a noise key the velocity draw is ``mu + sigma * N(0, 1)`` from that key whatever the
+    mean, so steps sharing the key share the offset; the guard stays feasible."""
+    from bicl.learners.codecs import GaussianGuardPolicy
+
+    env = bicl.make("route/N3_M3")
+    codec = GaussianGuardPolicy(env)
+    s = env.reset(jax.random.PRNGKey(0))
+    nk = jax.random.PRNGKey(5)
+    offsets = []
+    for i, pre in enumerate((-0.7, 0.0, 0.4)):
+        raw = jnp.zeros((env.n_robots, codec.raw_dim + 1)).at[:, 0].set(pre)
+        raw = raw.at[:, -1].set(jnp.log(0.3))
+        (x, y), rec = codec.sample(env, s, raw, jax.random.PRNGKey(i), nk)
+        offsets.append(np.asarray(rec["u"]) - np.tanh(pre))
+        assert bool(jnp.all(env.guard_mask(s, x)[jnp.arange(env.n_robots), y]))
+    np.testing.assert_allclose(offsets[0], offsets[1], rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(offsets[0], offsets[2], rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(offsets[0], 0.3 * np.asarray(jax.random.normal(nk, (3,))), rtol=1e-5)
+
+
+def test_mappo_route_team_crosses():
+    """MAPPO on the route task leaves the start: every seed beats the team that stands still
+    (-60 on N3_M3), which white velocity noise never did (its mean ran into the start wall).
+    With one noise draw per episode (``ppo.noise_period = 0``) a few hundred episodes suffice."""
+    env = bicl.make("route/N3_M3")
+    tc = _small_train(eval_every=40, eval_episodes=4)
+    algo = get_algorithm("mappo")(env, tc, _small_cfg("mappo"))
+    assert algo.cfg.ppo.noise_period == 0 and not algo.ppo.value_time  # the defaults under test
+    hps = stack_hparams([HParams(), HParams()])
+    runs = init_runs(algo, jax.random.split(jax.random.PRNGKey(0), 2), hps)
+    chunk = make_chunk(algo, 5)
+    best = np.full(2, -np.inf)
+    for _ in range(25):  # up to 1000 episodes; stops once both seeds crossed
+        runs, m = chunk(runs, hps)
+        best = np.maximum(best, np.asarray(m["t_reward"]))
+        if np.all(best > -55.0):
+            break
+    assert np.all(best > -55.0), best
+
+
+@pytest.mark.parametrize("env_name", ["route/N3_M3", "graph/dense_3_10/0"])
+def test_value_time_input(env_name):
+    """``ppo.value_time``: auto hides the time feature from V(s) when bootstrapping through
+    time-limit ends (the default) and shows it otherwise; off/on force it."""
+    from bicl.learners.codecs import CategoricalPolicy, GaussianGuardPolicy
+    from bicl.learners.ppo import PPO
+
+    env = bicl.make(env_name)
+    codec = (
+        GaussianGuardPolicy(env)
+        if isinstance(env.move_space, ContinuousMoves)
+        else CategoricalPolicy(ProductCodec(env))
+    )
+    s0 = env.reset(jax.random.PRNGKey(0))
+    s1 = s0.replace(t=s0.t + 17)
+    assert float(env.state_vector(s1)[env.time_feature]) == pytest.approx(17 / env.max_steps)
+    for choice, boot, sees in [
+        ("auto", True, False), ("auto", False, True), ("on", True, True), ("off", False, False),
+    ]:  # fmt: skip
+        ppo = PPO(env, codec, PPOConfig(hidden=SMALL, value_time=choice), 0.99, boot)
+        ps = ppo.init(jax.random.PRNGKey(1))
+        v0, v1 = float(ppo.value(ps.critic, s0)), float(ppo.value(ps.critic, s1))
+        assert (v0 != v1) == sees, (choice, boot)
+    with pytest.raises(BiclError, match="value_time must be one of auto, on, off"):
+        from bicl.training.runner import resolve
+
+        resolve(env_name, "mappo", episodes=200, config={"ppo.value_time": "sometimes"})
+
+
+def test_noise_period_is_checked():
+    from bicl.training.runner import resolve
+
+    with pytest.raises(BiclError, match="noise_period must be >= 0"):
+        resolve("route/N3_M3", "mappo", episodes=200, config={"ppo.noise_period": -1})

@@ -50,13 +50,19 @@ class MAPPO(Algorithm):
             codec = GaussianGuardPolicy(env)
         else:
             codec = CategoricalPolicy(ProductCodec(env))
-        self.ppo = PPO(env, codec, self.cfg.ppo, train.gamma)
+        self.ppo = PPO(env, codec, self.cfg.ppo, train.gamma, train.bootstrap_truncation)
         self.loop = OnPolicyLoop(
-            env, train.n_envs, train.gamma, self._act, self._learn, train.bootstrap_truncation
+            env,
+            train.n_envs,
+            train.gamma,
+            self._act,
+            self._learn,
+            train.bootstrap_truncation,
+            noise_period=self.cfg.ppo.noise_period,
         )
 
-    def _act(self, st: MAPPOState, env_state, key):
-        (x, y), extra = self.ppo.sample(st.ppo, env_state, key)
+    def _act(self, st: MAPPOState, env_state, key, noise_key=None):
+        (x, y), extra = self.ppo.sample(st.ppo, env_state, key, noise_key)
         return x, y, extra
 
     def _learn(self, st: MAPPOState, traj: dict, key):

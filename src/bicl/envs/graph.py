@@ -130,6 +130,10 @@ class GraphEnv(Environment):
         return self.n_robots * self.n_nodes + 1
 
     @property
+    def time_feature(self) -> int:
+        return self.state_dim - 1
+
+    @property
     def reward_scale(self) -> float:
         return self.params.reward_scale
 

@@ -85,6 +85,15 @@ class Environment(struct.PyTreeNode, abc.ABC):
         """Length of the global state vector given to centralised critics and mixers."""
 
     @property
+    def time_feature(self) -> int | None:
+        """Index of the elapsed-time entry (e.g. ``t / max_steps``) in ``state_vector``, if any.
+
+        A value function that bootstraps through time-limit ends treats the task as
+        time-unaware (Pardo et al., 2018), so it may blank this entry.
+        """
+        return None
+
+    @property
     def reward_scale(self) -> float:
         """Factor applied to rewards for learning only (reported returns are unscaled)."""
         return 1.0

@@ -116,6 +116,10 @@ class RouteEnv(Environment):
         return 2 * self.n_robots + 1
 
     @property
+    def time_feature(self) -> int:
+        return self.state_dim - 1
+
+    @property
     def reward_scale(self) -> float:
         return self.params.reward_scale
 

@@ -167,9 +167,16 @@ class GaussianGuardPolicy:
     def _move(self, u):
         return self.v_max * jnp.clip(u, -1.0, 1.0)
 
-    def sample(self, env, state, raw, key):
+    def sample(self, env, state, raw, key, noise_key=None):
+        """With ``noise_key`` the velocity noise ``u - mu`` is ``sigma * N(0, 1)`` drawn from it
+        (shared over the steps that share the key: correlated exploration); the guard is
+        always drawn from ``key``."""
         k_v, k_g = jax.random.split(key)
-        u = self._velocity(raw).sample(seed=k_v)
+        vel = self._velocity(raw)
+        if noise_key is None:
+            u = vel.sample(seed=k_v)
+        else:
+            u = vel.loc + vel.scale * jax.random.normal(noise_key, vel.loc.shape)
         x = self._move(u)
         y = self._guard(env, state, raw, x).sample(seed=k_g).astype(jnp.int32)
         return (x, y), {"u": u, "y": y}
@@ -198,7 +205,8 @@ class CategoricalPolicy:
     def _dist(self, env, state, raw) -> distrax.Categorical:
         return distrax.Categorical(logits=masked_logits(raw, self.options.mask(env, state)))
 
-    def sample(self, env, state, raw, key):
+    def sample(self, env, state, raw, key, noise_key=None):
+        del noise_key  # no continuous noise to correlate
         a = self._dist(env, state, raw).sample(seed=key).astype(jnp.int32)
         return self.options.decode(env, state, a), {"a": a}
 

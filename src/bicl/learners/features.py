@@ -30,3 +30,24 @@ def local_move_context(env: Environment, state, x: jax.Array) -> jax.Array:
     nb = env.neighbours(state)  # [n, n]
     seen = jnp.where(nb[:, :, None], f[None, :, :], 0.0).reshape(env.n_robots, -1)
     return jnp.concatenate([f, seen], axis=1)
+
+
+TIME_INPUT_CHOICES = ("auto", "on", "off")
+
+
+def time_aware(choice: str, bootstrap_truncation: bool, what: str) -> bool:
+    """Resolve a ``time_input`` setting: ``auto`` = time-aware unless the learner bootstraps
+    through time-limit ends (then the task is treated as time-unaware, Pardo et al., 2018)."""
+    if choice not in TIME_INPUT_CHOICES:
+        raise ValueError(f"{what} must be one of {', '.join(TIME_INPUT_CHOICES)}, got {choice!r}")
+    return choice == "on" or (choice == "auto" and not bootstrap_truncation)
+
+
+def critic_state(env: Environment, state, with_time: bool) -> jax.Array:
+    """float[state_dim]: ``state_vector`` for a centralised value function, its time entry
+    (``env.time_feature``) zeroed unless ``with_time``. Zeroing rather than dropping keeps the
+    input width, so a zeroed entry simply carries no gradient."""
+    v = env.state_vector(state)
+    if with_time or env.time_feature is None:
+        return v
+    return v.at[env.time_feature].set(0.0)

@@ -18,6 +18,7 @@ import optax
 from flax import struct
 
 from bicl.envs.protocol import Environment
+from bicl.learners.features import critic_state, time_aware
 from bicl.networks import MLP, PerRobot
 
 
@@ -27,8 +28,9 @@ class PPOCodec(Protocol):
     raw_dim: int  # actor network output width per robot
     n_std: int  # state-independent log-std parameters per robot, appended to the raw output
 
-    def sample(self, env: Environment, state: Any, raw: jax.Array, key: jax.Array):
-        """``((x, y), record)``: env action and what ``log_prob`` needs (a pytree of [n])."""
+    def sample(self, env: Environment, state: Any, raw: jax.Array, key: jax.Array, noise_key=None):
+        """``((x, y), record)``: env action and what ``log_prob`` needs (a pytree of [n]);
+        ``noise_key`` (optional) draws the continuous part's noise, for correlated noise."""
 
     def log_prob(self, env: Environment, state: Any, raw: jax.Array, record: Any):
         """``(log pi^i(record), entropy^i)``, both float[n]."""
@@ -56,8 +58,15 @@ class PPOConfig:
     ent_coef: float = struct.field(pytree_node=False, default=0.01)
     grad_clip: float = struct.field(pytree_node=False, default=10.0)
     # initial std of Gaussian heads, in units of the move range (v_max)
-    init_std: float = struct.field(pytree_node=False, default=0.5)
+    init_std: float = struct.field(pytree_node=False, default=1.0)
     normalise_advantages: bool = struct.field(pytree_node=False, default=True)
+    # steps that share one draw of the Gaussian (velocity) noise within an episode: 1 = white
+    # noise; 0 = one draw per episode (gSDE with constant features, Raffin et al. 2022)
+    noise_period: int = struct.field(pytree_node=False, default=0)
+    # does V(s) see the time feature? auto: not when bootstrapping through time-limit ends,
+    # where a time input lets level and slope trade off and the value diverged (route: value
+    # loss 1e6 after 2000 episodes)
+    value_time: str = struct.field(pytree_node=False, default="auto")
 
 
 @struct.dataclass
@@ -93,12 +102,22 @@ def gae(reward, value, next_value, terminated, ended, active, gamma: float, lam:
 class PPO:
     """Per-robot actors over ``codec`` actions + a centralised value function."""
 
-    def __init__(self, env: Environment, codec: PPOCodec, cfg: PPOConfig, gamma: float):
+    def __init__(
+        self,
+        env: Environment,
+        codec: PPOCodec,
+        cfg: PPOConfig,
+        gamma: float,
+        bootstrap_truncation: bool = True,
+    ):
         if cfg.epochs < 1 or cfg.minibatches < 1:
             raise ValueError("ppo epochs and minibatches must be >= 1")
+        if cfg.noise_period < 0:
+            raise ValueError(f"ppo noise_period must be >= 0, got {cfg.noise_period}")
         if cfg.init_std <= 0:
             raise ValueError(f"ppo init_std must be > 0, got {cfg.init_std}")
         self.env, self.codec, self.cfg, self.gamma = env, codec, cfg, gamma
+        self.value_time = time_aware(cfg.value_time, bootstrap_truncation, "ppo value_time")
         self.actor = PerRobot(MLP(cfg.hidden, codec.raw_dim, out_scale=0.01), env.n_robots)
         self.critic = MLP(cfg.hidden, 1)
         self.actor_tx = optax.chain(
@@ -134,12 +153,16 @@ class PPO:
         return jnp.concatenate([out, log_std], axis=1)
 
     def value(self, critic_params, state) -> jax.Array:
-        return self.critic.apply(critic_params, self.env.state_vector(state))[0]
+        return self.critic.apply(critic_params, critic_state(self.env, state, self.value_time))[0]
 
-    def sample(self, ps: PPOState, state, key):
-        """Exploratory action of one env state: ``((x, y), {"record", "logp"})``."""
+    def sample(self, ps: PPOState, state, key, noise_key=None):
+        """Exploratory action of one env state: ``((x, y), {"record", "logp"})``.
+
+        ``noise_key`` (see ``PPOConfig.noise_period``) draws the Gaussian noise; the ratio
+        still uses the per-step marginal ``N(mu(o), sigma)``, as gSDE does (Raffin et al., 2022).
+        """
         raw = self.raw(ps.actor, state)
-        action, record = self.codec.sample(self.env, state, raw, key)
+        action, record = self.codec.sample(self.env, state, raw, key, noise_key)
         logp, _ = self.codec.log_prob(self.env, state, raw, record)
         return action, {"record": record, "logp": logp}
 

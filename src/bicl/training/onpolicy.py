@@ -30,6 +30,9 @@ class OnPolicyLoop:
             (scaled, shaped training reward), ``next_state, terminated, ended, active`` and
             ``extra``'s keys.
         bootstrap_truncation: if False, a time-limit end is recorded as terminal.
+        noise_period: ``1``: ``act`` gets one fresh key per step and nothing else; ``k > 1``:
+            ``act`` also gets ``noise_key``, the same for ``k`` consecutive steps of an env's
+            episode (``0``: for the whole episode), for temporally correlated exploration.
     """
 
     def __init__(
@@ -40,10 +43,14 @@ class OnPolicyLoop:
         act: Callable[[Any, Any, jax.Array], tuple[jax.Array, jax.Array, dict]],
         learn: Callable[[Any, dict, jax.Array], tuple[Any, dict]],
         bootstrap_truncation: bool = True,
+        noise_period: int = 1,
     ):
+        if noise_period < 0:
+            raise ValueError(f"noise_period must be >= 0, got {noise_period}")
         self.env, self.n_envs, self.gamma = env, n_envs, gamma
         self.act, self.learn = act, learn
         self.bootstrap_truncation = bootstrap_truncation
+        self.noise_period = noise_period
 
     def collect(self, state: Any, key: jax.Array) -> tuple[dict, jax.Array, jax.Array]:
         """Roll ``n_envs`` episodes of ``act``: ``(trajectory, returns [E], lengths [E])``;
@@ -52,11 +59,22 @@ class OnPolicyLoop:
         k_reset, k_run = jax.random.split(key)
         s0 = jax.vmap(env.reset)(jax.random.split(k_reset, self.n_envs))
         over0 = jax.vmap(lambda es: episode_over(env, es))(s0)
+        period = self.noise_period
+        # one noise key per env and episode (period != 1), refreshed every `period` steps
+        ep_keys = jax.random.split(jax.random.fold_in(key, 1), self.n_envs)
 
-        def body(carry, k):
+        def body(carry, inp):
             s, over = carry
+            k, t = inp
             keys = jax.random.split(k, self.n_envs)
-            x, y, extra = jax.vmap(lambda es, kk: self.act(state, es, kk))(s, keys)
+            if period == 1:
+                x, y, extra = jax.vmap(lambda es, kk: self.act(state, es, kk))(s, keys)
+            else:
+                block = t // period if period > 0 else 0
+                noise = jax.vmap(lambda ek: jax.random.fold_in(ek, block))(ep_keys)
+                x, y, extra = jax.vmap(lambda es, kk, nk: self.act(state, es, kk, nk))(
+                    s, keys, noise
+                )
             out = jax.vmap(lambda es, a, g: step(env, es, a, g))(s, x, y)
             shaped = out.reward + jax.vmap(lambda a, b: env.shaping(a, b, gamma))(s, out.next_state)
             active = ~over
@@ -81,7 +99,8 @@ class OnPolicyLoop:
             )
             return (frozen, over | (active & ended)), record
 
-        _, traj = jax.lax.scan(body, (s0, over0), jax.random.split(k_run, env.max_steps))
+        steps = (jax.random.split(k_run, env.max_steps), jnp.arange(env.max_steps))
+        _, traj = jax.lax.scan(body, (s0, over0), steps)
         returns = traj.pop("task_reward").sum(axis=0)
         return traj, returns, traj["active"].sum(axis=0)
 
