@@ -119,3 +119,21 @@ def test_exploration_mixes_gaussian_noise_and_uniform_draws():
     # a mixture: the positive share is half the uniform probability
     u = draw(0.1, 0.2)
     assert (u > 0).mean() == pytest.approx(0.1, abs=0.015)
+
+
+@pytest.mark.parametrize("twin", [True, False])
+def test_actor_value_is_the_first_critic(twin):
+    """``q`` (what the actors ascend) is the first critic of ``qs``, computed from its own
+    parameters only; its gradient never reaches the second critic."""
+    env, ddpg = _learner(twin_critic=twin)
+    st = ddpg.init(jax.random.PRNGKey(0))
+    batch = _batch(env, jax.random.PRNGKey(1), n=8)
+    for i in range(8):
+        s = jax.tree.map(lambda a, i=i: a[i], batch["state"])
+        f = batch["feats"][i]
+        np.testing.assert_allclose(ddpg.q(st.critic, s, f), ddpg.qs(st.critic, s, f)[0], rtol=1e-6)
+    if twin:
+        s = jax.tree.map(lambda a: a[0], batch["state"])
+        grad = jax.grad(lambda cp: ddpg.q(cp, s, batch["feats"][0]))(st.critic)
+        assert all(float(jnp.abs(g[1]).max()) == 0.0 for g in jax.tree.leaves(grad))
+        assert any(float(jnp.abs(g[0]).max()) > 0.0 for g in jax.tree.leaves(grad))

@@ -171,7 +171,12 @@ class DDPG:
 
     def q(self, critic_params, state, feats) -> jax.Array:
         """The value the actors ascend (the first critic)."""
-        return self.qs(critic_params, state, feats)[0]
+        inp = jnp.concatenate([self.env.state_vector(state), feats.reshape(-1)])
+        if self.cfg.twin_critic:
+            # only the first critic's parameters: the actor step then evaluates and
+            # differentiates one critic, not both (12% of a Bi-CL route actor update)
+            critic_params = jax.tree.map(lambda a: a[0], critic_params)
+        return self.critic.apply(critic_params, inp)[0]
 
     @property
     def update_period(self) -> int:
