@@ -84,7 +84,8 @@ def test_utility_matches_plain_loop_on_presets(data):
 def random_layout(draw):
     """A random route with 3 zones of arbitrary (possibly degenerate-sided) triangles."""
     # values on a 0.01 grid: realistic, and no float32 denormals (XLA flushes them to zero)
-    grid = lambda lo, hi: st.integers(int(lo * 100), int(hi * 100)).map(lambda v: v / 100)
+    # round, not int: int(2.01 * 100) is 200, which put a zone's peak before its start
+    grid = lambda lo, hi: st.integers(round(lo * 100), round(hi * 100)).map(lambda v: v / 100)
     zones = []
     for _ in range(3):
         a = draw(grid(0.0, 25.0))
