@@ -155,3 +155,48 @@ def test_graph_training_runs_with_qmix_upper_level():
     assert np.all(np.asarray(m["episode"]) == 160)
     for name in ("td_loss", "imitation_loss"):
         assert np.all(np.isfinite(np.asarray(m[name]))) and np.all(np.asarray(m[name]) > 0)
+
+
+def test_run_batch_blocks_agree_and_a_run_ignores_its_sweep():
+    """``run_batch``: all runs vmapped (-1) and one run at a time (1) compute the
+    same training, up to float rounding between programs (checked after one iteration: rounding
+    compounds over a run); one at a time, a run ends bit-identical whether it trains alone or
+    inside a sweep."""
+    env = bicl.make("route/N3_M3", max_steps=20)
+    cs = [0.0, 5.0, 10.0]
+    keys = jax.random.split(jax.random.PRNGKey(0), 3)
+
+    programs = {}
+
+    def train(run_batch, idx, chunks):
+        if run_batch not in programs:  # one algorithm and chunk per setting: fewer compiles
+            tc = TrainConfig(
+                n_envs=4, eval_every=4, eval_episodes=2, batch_size=16, buffer_size=256,
+                warmup=32, run_batch=run_batch,
+            )  # fmt: skip
+            algo = BiCL(env, tc)
+            programs[run_batch] = algo, make_chunk(algo, 1)
+        algo, chunk = programs[run_batch]
+        hps = stack_hparams([HParams(c=cs[i]) for i in idx])
+        runs = init_runs(algo, keys[jnp.asarray(idx)], hps)
+        for _ in range(chunks):
+            runs, m = chunk(runs, hps)
+        return jax.tree.map(np.asarray, algo.parameters(runs.algo)), np.asarray(m["t_reward"])
+
+    first, _ = train(1, [0, 1, 2], 1)
+    other, _ = train(-1, [0, 1, 2], 1)
+    jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, atol=1e-5), first, other)
+    seq, t_seq = train(1, [0, 1, 2], 4)
+    alone, t_alone = train(1, [1], 4)
+    jax.tree.map(lambda a, b: np.testing.assert_array_equal(a[1], b[0]), seq, alone)
+    assert t_alone[0] == t_seq[1]
+
+
+def test_run_block_sizes(monkeypatch):
+    from bicl.training import trainer
+
+    assert [trainer.run_block(rb, 5) for rb in (-1, 1, 2, 7)] == [5, 1, 2, 5]
+    monkeypatch.setattr(jax, "default_backend", lambda: "cpu")
+    assert trainer.run_block(0, 5) == 1
+    monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
+    assert trainer.run_block(0, 5) == 5

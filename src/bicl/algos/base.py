@@ -47,6 +47,11 @@ class TrainConfig:
     # critic then treats "never arriving" as unboundedly costly, which on the route task keeps
     # seeds from settling on waiting at the start; False treats the horizon as terminal
     bootstrap_truncation: bool = struct.field(pytree_node=False, default=True)
+    # runs of a sweep vmapped together: -1 = all of them; k > 0 = blocks of k, one block after
+    # another inside the same compiled program (lax.map); 0 = auto: 1 on CPU, all elsewhere.
+    # On CPU a vmapped run is 2x slower than a run alone: the batched stop condition of the
+    # lock-step while-loop makes every step select over the whole carry, replay buffer included
+    run_batch: int = struct.field(pytree_node=False, default=0)
 
 
 class Algorithm(abc.ABC):

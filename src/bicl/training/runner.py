@@ -232,6 +232,7 @@ def _check_train(tc: Any) -> None:
     _check_int("buffer_size", tc.buffer_size, 1)
     _check_int("warmup", tc.warmup, 0, tc.buffer_size)
     _check_int("updates_per_step", tc.updates_per_step, 0)  # 0 = the learner's default
+    _check_int("run_batch", tc.run_batch, -1)  # -1 = all runs vmapped, 0 = auto
     if not 0.0 < tc.gamma <= 1.0:
         raise BiclError(f"gamma must be in (0, 1], got {tc.gamma}")
     if tc.eval_every % tc.n_envs:

@@ -50,7 +50,8 @@ def evaluate_run(algo: Algorithm, st: RunState, hp: HParams, key: jax.Array) -> 
 
 def make_chunk(algo: Algorithm, iterations: int):
     """A jitted ``chunk(runs, hps) -> (runs, metrics)``: ``iterations`` training iterations of
-    every run followed by one evaluation; metrics are per run (leading axis R)."""
+    every run followed by one evaluation; metrics are per run (leading axis R). Runs are vmapped
+    in blocks of ``algo.train.run_batch`` (:func:`run_block`), the blocks mapped in sequence."""
 
     def one(st: RunState, hp: HParams):
         def body(s, _):
@@ -66,7 +67,23 @@ def make_chunk(algo: Algorithm, iterations: int):
         metrics["episode"] = st.algo.episode
         return st, metrics
 
-    return jax.jit(jax.vmap(one))
+    def chunk(runs: RunState, hps: HParams):
+        n_runs = jax.tree.leaves(hps)[0].shape[0]
+        block = run_block(algo.train.run_batch, n_runs)
+        if block == 1:  # one unbatched run after another (also for a single run)
+            return jax.lax.map(lambda a: one(*a), (runs, hps))
+        if block >= n_runs:
+            return jax.vmap(one)(runs, hps)
+        return jax.lax.map(lambda a: one(*a), (runs, hps), batch_size=block)
+
+    return jax.jit(chunk)
+
+
+def run_block(run_batch: int, n_runs: int) -> int:
+    """How many runs one vmapped block holds (see ``TrainConfig.run_batch``)."""
+    if run_batch == 0:
+        run_batch = 1 if jax.default_backend() == "cpu" else -1
+    return n_runs if run_batch < 0 else min(run_batch, n_runs)
 
 
 def make_train(algo: Algorithm, eval_points: int, iterations_per_eval: int):
