@@ -443,7 +443,11 @@ def test_short_budgets_scale_qmix_epsilon_for_qmix_learners_only():
 
     short = Settings(episodes=2000)
     assert short.train_config(2000, 10000, "qmix")["qmix.eps_decay_episodes"] == 1000
-    assert short.train_config(2000, 6000, "bicl")["qmix.eps_decay_episodes"] == 1000
+    assert short.train_config(2000, 10000, "bicl", True)["qmix.eps_decay_episodes"] == 1000
+    # route Bi-CL's upper level is the actor-critic: no epsilon key, so its cells keep matching
+    # equal trainings (Table I's runs serve the route comparison's Bi-CL cells)
+    assert "qmix.eps_decay_episodes" not in short.train_config(2000, 6000, "bicl")
+    assert short.train_config(2000, 6000, "qmix")["qmix.eps_decay_episodes"] == 1000
     assert "qmix.eps_decay_episodes" not in short.train_config(2000, 10000, "mappo")
     assert "qmix.eps_decay_episodes" not in short.train_config(2000, 6000, "maddpg")
     # the paper budgets keep the learner's own 3000-episode decay

@@ -42,7 +42,7 @@ PAPER_H = 3000.0
 #: episode budgets (see the module docstring for why)
 ROUTE_EPISODES = 6000
 # algorithms with a QMIX learner (config group ``qmix``) whose epsilon scales with the budget
-EPSILON_ALGOS = ("bicl", "qmix")
+EPSILON_ALGOS = ("bicl", "qmix")  # Bi-CL through its graph (discrete-move) upper level only
 GRAPH_EPISODES = 10000
 #: the route presets of Table I and the route comparison figure, in the paper's row order
 ROUTE_PRESETS: tuple[str, ...] = ("N3_M3", "N4_M4", "N5_M4", "N5_M4*")
@@ -100,14 +100,21 @@ class Settings:
         return QUICK.episodes if self.quick else default
 
     def train_config(
-        self, episodes: int, default: int = ROUTE_EPISODES, algo: str = "bicl"
+        self,
+        episodes: int,
+        default: int = ROUTE_EPISODES,
+        algo: str = "bicl",
+        discrete_moves: bool = False,
     ) -> dict[str, Any]:
         """The runner ``config=`` of a cell of ``algo`` with ``episodes`` episodes (the
         target's paper budget is ``default``). A budget other than the paper's scales the
         schedule with it (``h = 3000 E / default``, ``penalty_rate = 2e-3 default / E``), so
         ``c_k`` follows the paper's S-curve over the run instead of never rising. QMIX's
-        epsilon (Bi-CL's graph upper level and the QMIX baseline) decays over
-        ``min(3000, E / 2)`` episodes, so a short run is not still exploring at its end."""
+        epsilon (Bi-CL's upper level on ``discrete_moves`` tasks, and the QMIX baseline)
+        decays over ``min(3000, E / 2)`` episodes, so a short run is not still exploring at its
+        end. A cell whose learner has no epsilon gets no such key: an unused key would still
+        make its settings differ from an equal training's and stop run directories serving
+        both (route Bi-CL's Table I and route-comparison cells)."""
         scale = default / episodes
         schedule = {"penalty_rate": PAPER_PENALTY_RATE * scale, "h": PAPER_H / scale}
         if not self.quick:
@@ -124,7 +131,8 @@ class Settings:
             }
         from bicl.learners.qmix import QMIXConfig  # lazy: jax
 
-        if algo in EPSILON_ALGOS and episodes // 2 < QMIXConfig.eps_decay_episodes:
+        uses_epsilon = algo == "qmix" or (algo in EPSILON_ALGOS and discrete_moves)
+        if uses_epsilon and episodes // 2 < QMIXConfig.eps_decay_episodes:
             cfg["qmix.eps_decay_episodes"] = max(episodes // 2, 1)
         cfg.update(self.config or {})
         return cfg
@@ -399,7 +407,9 @@ def _table2(settings: Settings) -> list[Cell]:
                         seeds=settings.resolved_seeds(),
                         seed=settings.seed,
                         episodes=episodes,
-                        config=settings.train_config(episodes, GRAPH_EPISODES, algo),
+                        config=settings.train_config(
+                            episodes, GRAPH_EPISODES, algo, discrete_moves=True
+                        ),
                         overrides=dict(settings.overrides or {}),
                         meta={"density": density, "robots": robots, "nodes": nodes, "graph": i},
                     )
