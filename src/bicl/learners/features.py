@@ -36,8 +36,9 @@ TIME_INPUT_CHOICES = ("auto", "on", "off")
 
 
 def time_aware(choice: str, bootstrap_truncation: bool, what: str) -> bool:
-    """Resolve a ``time_input`` setting: ``auto`` = time-aware unless the learner bootstraps
-    through time-limit ends (then the task is treated as time-unaware, Pardo et al., 2018)."""
+    """Resolve a time-input setting such as ``ppo.value_time``: ``auto`` = time-aware unless
+    the learner bootstraps through time-limit ends (then the task is treated as time-unaware,
+    Pardo et al., 2018)."""
     if choice not in TIME_INPUT_CHOICES:
         raise ValueError(f"{what} must be one of {', '.join(TIME_INPUT_CHOICES)}, got {choice!r}")
     return choice == "on" or (choice == "auto" and not bootstrap_truncation)

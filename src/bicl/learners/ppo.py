@@ -112,8 +112,6 @@ class PPO:
     ):
         if cfg.epochs < 1 or cfg.minibatches < 1:
             raise ValueError("ppo epochs and minibatches must be >= 1")
-        if cfg.noise_period < 0:
-            raise ValueError(f"ppo noise_period must be >= 0, got {cfg.noise_period}")
         if cfg.init_std <= 0:
             raise ValueError(f"ppo init_std must be > 0, got {cfg.init_std}")
         self.env, self.codec, self.cfg, self.gamma = env, codec, cfg, gamma

@@ -60,8 +60,8 @@ class OnPolicyLoop:
         s0 = jax.vmap(env.reset)(jax.random.split(k_reset, self.n_envs))
         over0 = jax.vmap(lambda es: episode_over(env, es))(s0)
         period = self.noise_period
-        # one noise key per env and episode (period != 1), refreshed every `period` steps
-        ep_keys = jax.random.split(jax.random.fold_in(key, 1), self.n_envs)
+        if period != 1:  # one noise key per env and episode, refreshed every `period` steps
+            ep_keys = jax.random.split(jax.random.fold_in(key, 1), self.n_envs)
 
         def body(carry, inp):
             s, over = carry
