@@ -349,7 +349,7 @@ def test_value_time_input(env_name):
         ps = ppo.init(jax.random.PRNGKey(1))
         v0, v1 = float(ppo.value(ps.critic, s0)), float(ppo.value(ps.critic, s1))
         assert (v0 != v1) == sees, (choice, boot)
-    with pytest.raises(BiclError, match="value_time must be one of auto, on, off"):
+    with pytest.raises(BiclError, match="value_time must be auto, on or off"):
         from bicl.training.runner import resolve
 
         resolve(env_name, "mappo", episodes=200, config={"ppo.value_time": "sometimes"})

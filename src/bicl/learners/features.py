@@ -32,16 +32,12 @@ def local_move_context(env: Environment, state, x: jax.Array) -> jax.Array:
     return jnp.concatenate([f, seen], axis=1)
 
 
-TIME_INPUT_CHOICES = ("auto", "on", "off")
-
-
-def time_aware(choice: str, bootstrap_truncation: bool, what: str) -> bool:
-    """Resolve a time-input setting such as ``ppo.value_time``: ``auto`` = time-aware unless
-    the learner bootstraps through time-limit ends (then the task is treated as time-unaware,
-    Pardo et al., 2018)."""
-    if choice not in TIME_INPUT_CHOICES:
-        raise ValueError(f"{what} must be one of {', '.join(TIME_INPUT_CHOICES)}, got {choice!r}")
-    return choice == "on" or (choice == "auto" and not bootstrap_truncation)
+def on_off_auto(choice: str, auto: bool, what: str) -> bool:
+    """A switch set to ``on``, ``off`` or ``auto`` (then ``auto`` decides), e.g.
+    ``qmix.layer_norm`` or ``ppo.value_time``; anything else is a ``ValueError``."""
+    if choice not in ("auto", "on", "off"):
+        raise ValueError(f"{what} must be auto, on or off, got {choice!r}")
+    return choice == "on" or (choice == "auto" and auto)
 
 
 def critic_state(env: Environment, state, with_time: bool) -> jax.Array:

@@ -18,7 +18,7 @@ import optax
 from flax import struct
 
 from bicl.envs.protocol import Environment
-from bicl.learners.features import critic_state, time_aware
+from bicl.learners.features import critic_state, on_off_auto
 from bicl.networks import MLP, PerRobot
 
 
@@ -115,7 +115,8 @@ class PPO:
         if cfg.init_std <= 0:
             raise ValueError(f"ppo init_std must be > 0, got {cfg.init_std}")
         self.env, self.codec, self.cfg, self.gamma = env, codec, cfg, gamma
-        self.value_time = time_aware(cfg.value_time, bootstrap_truncation, "ppo value_time")
+        # auto: time-unaware when bootstrapping through time-limit ends (Pardo et al., 2018)
+        self.value_time = on_off_auto(cfg.value_time, not bootstrap_truncation, "ppo.value_time")
         self.actor = PerRobot(MLP(cfg.hidden, codec.raw_dim, out_scale=0.01), env.n_robots)
         self.critic = MLP(cfg.hidden, 1)
         self.actor_tx = optax.chain(

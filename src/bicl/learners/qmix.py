@@ -16,6 +16,7 @@ import optax
 from flax import struct
 
 from bicl.envs.protocol import ContinuousMoves, DiscreteMoves, Environment
+from bicl.learners.features import on_off_auto
 from bicl.networks import MLP, PerRobot, QMixer, masked_logits, soft_update
 from bicl.replay import discount
 
@@ -82,10 +83,8 @@ class QMIX:
 
     def __init__(self, env: Environment, codec: QMIXCodec, cfg: QMIXConfig, gamma: float):
         self.env, self.codec, self.cfg, self.gamma = env, codec, cfg, gamma
-        if cfg.layer_norm not in ("auto", "on", "off"):
-            raise ValueError(f"qmix.layer_norm must be auto, on or off, got {cfg.layer_norm!r}")
         continuous = isinstance(env.move_space, ContinuousMoves)
-        ln = cfg.layer_norm == "on" or (cfg.layer_norm == "auto" and continuous)
+        ln = on_off_auto(cfg.layer_norm, continuous, "qmix.layer_norm")
         self.agent = PerRobot(MLP(cfg.hidden, codec.n_options, layer_norm=ln), env.n_robots)
         self.mixer = QMixer(env.n_robots, cfg.mixer_embed, layer_norm=ln)
         self.tx = optax.chain(optax.clip_by_global_norm(cfg.grad_clip), optax.adam(cfg.lr))
