@@ -1,9 +1,8 @@
 #!/usr/bin/env bash
-# Set up a virtual environment with the dev extra and run the test suite (2 workers).
+# Install bicl with its dev tools (scripts/install.sh: tested versions from constraints.txt) and
+# run ruff and the test suite on 2 workers, with the derandomized hypothesis profile "ci".
 set -euo pipefail
 cd "$(dirname "$0")/.."
-python3 -m venv .venv
-.venv/bin/python -m pip install -q --upgrade pip
-.venv/bin/python -m pip install -q -e ".[dev]"
-.venv/bin/ruff check src tests
-.venv/bin/python -m pytest -n 2 -p no:cacheprovider "$@"
+bash scripts/install.sh dev
+.venv/bin/ruff check src tests examples scripts
+HYPOTHESIS_PROFILE=ci .venv/bin/python -m pytest -n 2 --dist loadfile -p no:cacheprovider "$@"

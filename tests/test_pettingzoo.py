@@ -11,20 +11,44 @@ from pettingzoo.test import parallel_api_test
 
 import bicl
 from bicl.adapters.pettingzoo import parallel_env
+from bicl.envs.graph import CONFIGS, DENSITIES
 from bicl.envs.protocol import step
+from bicl.envs.route import ROUTE_PRESETS
+
+#: every built-in task: each route preset and one frozen graph of each configuration
+BUILTIN = [f"route/{k}" for k in ROUTE_PRESETS] + [
+    f"graph/{d}_{r}_{v}/0" for d in DENSITIES for r, v in CONFIGS
+]
 
 
-def test_parallel_api_route():
+@pytest.mark.parametrize("name", BUILTIN)
+def test_parallel_api_every_builtin_task(name):
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # the API test reports soft problems as warnings
-        parallel_api_test(parallel_env("route/N3_M3"), num_cycles=300)
+        parallel_api_test(parallel_env(name), num_cycles=60)
 
 
-def test_parallel_api_graph():
-    name = next(n for n in bicl.list_envs() if n.startswith("graph/"))
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")
-        parallel_api_test(parallel_env(name), num_cycles=100)
+@pytest.mark.parametrize("name", ["route/N3_M3", "route/N5_M4*", "graph/dense_3_10/0"])
+def test_info_mask_samples_feasible_actions(name):
+    """``action_space.sample(mask=info["action_mask"])`` (what PettingZoo tools do) gives
+    actions the adapter accepts, with guards feasible under the mask."""
+    penv = parallel_env(name)
+    obs, infos = penv.reset(seed=3)
+    for _ in range(40):
+        actions = {}
+        for agent in penv.agents:
+            mask = infos[agent]["action_mask"]
+            space = penv.action_space(agent)
+            assert mask.keys() == space.spaces.keys()
+            act = space.sample(mask=mask)
+            assert space.contains(act)
+            assert mask["guard"][act["guard"]] == 1
+            if mask["move"] is not None:
+                assert mask["move"][act["move"]] == 1
+            actions[agent] = act
+        obs, _, term, trunc, infos = penv.step(actions)
+        if not penv.agents:
+            obs, infos = penv.reset()
 
 
 def _act(v, g):

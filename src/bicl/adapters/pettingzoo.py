@@ -1,4 +1,4 @@
-"""PettingZoo ``ParallelEnv`` over any bicl environment (SPEC §6, interoperability).
+"""PettingZoo ``ParallelEnv`` over any bicl environment (interoperability, ``docs/protocol.md``).
 
 ``parallel_env(name, **overrides)`` wraps ``bicl.make(name, **overrides)``; the wrapper speaks
 only to the environment protocol, so every task works unchanged. Agents are ``robot_0 ..
@@ -11,8 +11,10 @@ robot_{n-1}``; per-agent dicts exist only here (bicl itself works on ``[n, ...]`
   continuous-move tasks. For discrete-move tasks it is ``Dict({"observation": Box,
   "action_mask": Dict({"move": MultiBinary(X), "guard": MultiBinary(Y)})})``, the layout that
   PettingZoo tools (and ``parallel_api_test``) sample masked actions from.
-* **Masks** are also in every ``infos[agent]["action_mask"]`` (int8 arrays, for both kinds of
-  task). The guard mask depends on the move (SPEC §2); before the move is known we give the
+* **Masks** are also in every ``infos[agent]["action_mask"]``, a dict with the action space's
+  keys, so ``action_space(agent).sample(mask=infos[agent]["action_mask"])`` draws a feasible
+  action: int8 arrays, and ``None`` for a continuous ``move`` (a ``Box`` takes no mask). The
+  guard mask depends on the move (``docs/protocol.md``); before the move is known we give the
   guards feasible for *some* valid move (discrete tasks) or for a zero move (continuous tasks),
   and for discrete tasks the exact table ``infos[agent]["guard_mask_by_move"]`` (int8[X, Y]).
 * **Infeasible guards** are treated as **no guard** (the guard is replaced by 0 before the step;
@@ -114,8 +116,9 @@ class BiclParallelEnv(ParallelEnv):
         observations, infos = {}, {}
         for agent in self.agents:
             i = self._index[agent]
-            info_mask = {"guard": guard[i]}
             if self._continuous:
+                # a Box takes no mask: None, so that Dict.sample(mask=...) sees every key
+                info_mask = {"move": None, "guard": guard[i]}
                 observations[agent] = obs[i]
             else:
                 info_mask = {"move": move[i], "guard": guard[i]}
