@@ -366,8 +366,9 @@ def test_presets_exist_and_alias():
 def test_overrides_apply():
     env = bicl.make("route/N4_M4", v_max=2.0, n_robots=3, zones=[[10, 20, 30, 5.0]])
     assert env.n_robots == 3 and env.params.v_max == 2.0 and env.n_guards == 2
-    # numbers given as strings (e.g. from the command line) are accepted when they are valid
-    assert bicl.make("route/N4_M4", n_robots="3.0", v_max="2").n_robots == 3
+    # strings are never parsed as numbers (the command line's --set already gives JSON numbers)
+    with pytest.raises(InvalidParamError, match="n_robots must be a number"):
+        bicl.make("route/N4_M4", n_robots="3.0")
 
 
 BAD = [

@@ -42,7 +42,8 @@ import networkx as nx
 import numpy as np
 from flax import struct
 
-from bicl.envs.protocol import DiscreteMoves, Environment
+from bicl.envs.params import INT32_MAX, bool_matrix, int_table, integer, matrix, number
+from bicl.envs.protocol import DiscreteMoves, Environment, ExactSpace
 from bicl.errors import InvalidParamError, UnknownEnvError
 
 
@@ -247,6 +248,69 @@ class GraphEnv(Environment):
     def shaping(self, state: GraphState, next_state: GraphState, gamma: float) -> jax.Array:
         return gamma * self.potential(next_state) - self.potential(state)
 
+    # ---- optional capabilities ----------
+    def exact_space(self) -> ExactSpace:
+        """Every node, with every move of ``move_mask`` (the task's whole action set)."""
+        s0 = self.reset(jax.random.PRNGKey(0))
+        n_nodes = int(self.move_space.n)
+        # each node's valid moves from the task's own mask (robot 0 at that node)
+        masks = np.asarray(
+            jax.vmap(lambda v: self.move_mask(s0.replace(node=jnp.full_like(s0.node, v)))[0])(
+                jnp.arange(n_nodes)
+            )
+        )
+        if not all(masks[v, v] for v in range(n_nodes)):
+            raise InvalidParamError("the exact optimum needs staying to be a valid move everywhere")
+        opts = [
+            [v] + [int(u) for u in np.flatnonzero(masks[v]) if u != v]  # slot 0 = stay
+            for v in range(n_nodes)
+        ]
+        d = max(len(o) for o in opts)
+        cand = np.zeros((n_nodes, d), np.int32)
+        ok = np.zeros((n_nodes, d), bool)
+        for v, o in enumerate(opts):
+            cand[v, : len(o)] = o
+            ok[v, : len(o)] = True
+
+        def make_state(idx):
+            return s0.replace(node=idx.astype(s0.node.dtype))
+
+        def local_index(state):
+            return state.node.astype(jnp.int32)
+
+        return ExactSpace(np.arange(n_nodes), cand, ok, make_state, local_index, "every valid move")
+
+    def exact_guard_env(self) -> Environment:
+        """:class:`RelevantGuardsGraph` over the same parameters (a subclass keeps its own)."""
+        return RelevantGuardsGraph(params=self.params) if type(self) is GraphEnv else self
+
+    def plot_execution(self, rollout, path, title: str) -> str:
+        """The robots on the graph, step by step (``bicl.plots``)."""
+        from bicl.plots import plot_graph_execution
+
+        plot_graph_execution(self, rollout, path, title=title)
+        return "Decentralised graph execution"
+
+
+class RelevantGuardsGraph(GraphEnv):
+    """The graph task with a guard feasible only on an edge another robot traverses this step.
+
+    Only such a guard changes ``utility`` (a guarded edge discounts the *other* robots on it),
+    so every joint guard has a feasible twin here with the same utility (its irrelevant guards
+    set to none): the maximum over guards is unchanged, while the exact lower level's
+    enumeration shrinks from ``K^n`` to ``k^n`` with ``k`` the pair's own count.
+    """
+
+    def guard_mask(self, state, x):
+        mask = super().guard_mask(state, x)
+        p = self.params
+        new = self.effective_moves(state, x)
+        moving = (new != state.node) & ~self.arrived(state)
+        edge = jnp.where(moving, p.edge_id[state.node, new], -1)  # [n]
+        on = edge[None, :] == jnp.arange(self.n_edges)[:, None]  # [E, n]: robot i traverses e
+        others = jnp.sum(on, axis=1)[None, :] - on.T  # [k, E]: robots other than k on e
+        return mask.at[:, 1:].set(mask[:, 1:] & (others > 0))
+
 
 # --------------------------------------------------------------------------------------------
 # construction and validation
@@ -265,40 +329,8 @@ GRAPH_DEFAULTS: dict[str, Any] = dict(
 )
 #: Keys every graph description must have.
 GRAPH_REQUIRED = ("n_nodes", "edges", "edge_cost", "guardable", "start", "goal")
-
-
-def _num(name: str, value: Any) -> float:
-    if isinstance(value, bool):
-        raise GraphFormatError(f"{name} must be a number, got {value!r}")
-    try:
-        out = float(value)
-    except (TypeError, ValueError):
-        raise GraphFormatError(f"{name} must be a number, got {value!r}") from None
-    if math.isnan(out):
-        raise GraphFormatError(f"{name} must be a number, got nan")
-    return out
-
-
-def _int(name: str, value: Any) -> int:
-    out = _num(name, value)
-    if not out.is_integer():
-        raise GraphFormatError(f"{name} must be an integer, got {value!r}")
-    return int(out)
-
-
-def _int_table(name: str, value: Any, width: int, what: str) -> np.ndarray:
-    """Rows of ``width`` integers (e.g. edges ``[u, v]``), or a GraphFormatError."""
-    try:
-        arr = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        arr = None
-    if arr is not None and arr.size == 0:
-        arr = arr.reshape(0, width)
-    if arr is None or arr.ndim != 2 or arr.shape[1] != width:
-        raise GraphFormatError(f"{name} must be a list of {what} pairs of integers")
-    if not np.all(np.isfinite(arr)) or not np.all(arr == np.round(arr)):
-        raise GraphFormatError(f"{name} must hold integers only")
-    return arr.astype(np.int64)
+#: Validators raise this subclass of InvalidParamError for graphs.
+_E = GraphFormatError
 
 
 def _check_node(name: str, v: int, n_nodes: int) -> None:
@@ -309,10 +341,11 @@ def _check_node(name: str, v: int, n_nodes: int) -> None:
 def _guardable_matrix(value: Any, n_nodes: int, n_edges: int) -> np.ndarray:
     """bool[V, E] from ``[[node, edge], ...]`` pairs (or an already boolean ``[V, E]`` matrix)."""
     if isinstance(value, np.ndarray | jax.Array) and value.dtype == bool:
-        if value.shape != (n_nodes, n_edges):
-            raise GraphFormatError(f"guardable matrix must be {n_nodes}x{n_edges}")
-        return np.asarray(value, dtype=bool)
-    pairs = _int_table("guardable", value, 2, "[node, edge_index]")
+        what = f"a {n_nodes}x{n_edges} boolean matrix or a list of [node, edge_index] pairs"
+        return bool_matrix("guardable", value, (n_nodes, n_edges), what=what, error=_E)
+    pairs = int_table(
+        "guardable", value, 2, what="a list of [node, edge_index] pairs of integers", error=_E
+    )
     out = np.zeros((n_nodes, n_edges), bool)
     for k, (v, e) in enumerate(pairs):
         if not 0 <= v < n_nodes:
@@ -360,14 +393,10 @@ def make_graph(**spec: Any) -> GraphEnv:
         raise GraphFormatError(f"missing key {missing[0]!r}")
     cfg = {**GRAPH_DEFAULTS, **spec}
 
-    n_robots = _int("n_robots", cfg["n_robots"])
-    if n_robots < 1:
-        raise GraphFormatError(f"n_robots must be >= 1, got {n_robots}")
-    n_nodes = _int("n_nodes", cfg["n_nodes"])
-    if n_nodes < 2:
-        raise GraphFormatError(f"n_nodes must be >= 2, got {n_nodes}")
+    n_robots = integer("n_robots", cfg["n_robots"], low=1, high=INT32_MAX, error=_E)
+    n_nodes = integer("n_nodes", cfg["n_nodes"], low=2, high=INT32_MAX, error=_E)
 
-    edges = _int_table("edges", cfg["edges"], 2, "[u, v]")
+    edges = int_table("edges", cfg["edges"], 2, what="a list of [u, v] pairs of integers", error=_E)
     n_edges = len(edges)
     if n_edges == 0:
         raise GraphFormatError("edges must not be empty")
@@ -385,10 +414,7 @@ def make_graph(**spec: Any) -> GraphEnv:
             raise GraphFormatError(f"edge {e} [{u}, {v}] duplicates edge {seen[key]}")
         seen[key] = e
 
-    try:
-        cost = np.asarray(cfg["edge_cost"], dtype=np.float64)
-    except (TypeError, ValueError):
-        raise GraphFormatError("edge_cost must be a list of numbers") from None
+    cost = matrix("edge_cost", cfg["edge_cost"], (None,), error=_E)
     if cost.shape != (n_edges,):
         raise GraphFormatError(f"edge_cost must have one number per edge ({n_edges})")
     for e, c in enumerate(cost):
@@ -396,7 +422,7 @@ def make_graph(**spec: Any) -> GraphEnv:
             raise GraphFormatError(f"edge_cost of edge {e} must be a positive number, got {c}")
 
     guardable = _guardable_matrix(cfg["guardable"], n_nodes, n_edges)
-    start, goal = _int("start", cfg["start"]), _int("goal", cfg["goal"])
+    start, goal = integer("start", cfg["start"], error=_E), integer("goal", cfg["goal"], error=_E)
     _check_node("start", start, n_nodes)
     _check_node("goal", goal, n_nodes)
     if start == goal:
@@ -410,31 +436,23 @@ def make_graph(**spec: Any) -> GraphEnv:
     if not nx.has_path(g, start, goal):
         raise GraphFormatError(f"no path from start {start} to goal {goal}")
 
-    alpha = _num("alpha_star", cfg["alpha_star"])
-    if not 0.0 < alpha <= 1.0:
-        raise GraphFormatError(f"alpha_star must be in (0, 1], got {alpha}")
-    delta = _num("delta", cfg["delta"])
-    if not (math.isfinite(delta) and delta >= 0):
-        raise GraphFormatError(f"delta must be a finite number >= 0, got {delta}")
-    bonus = _num("goal_bonus", cfg["goal_bonus"])
-    if not math.isfinite(bonus):
-        raise GraphFormatError(f"goal_bonus must be finite, got {bonus}")
-    max_steps = 3 * n_nodes if cfg["max_steps"] is None else _int("max_steps", cfg["max_steps"])
-    if max_steps < 1:
-        raise GraphFormatError(f"max_steps must be >= 1, got {max_steps}")
-    hops = _num("sensing_hops", cfg["sensing_hops"])
-    if hops < 0:
-        raise GraphFormatError(f"sensing_hops must be >= 0, got {hops}")
-    shaping = _num("shaping_coef", cfg["shaping_coef"])
-    scale = _num("reward_scale", cfg["reward_scale"])
-    if not (math.isfinite(scale) and scale > 0):
-        raise GraphFormatError(f"reward_scale must be > 0, got {scale}")
+    alpha = number(
+        "alpha_star", cfg["alpha_star"], low=0.0, high=1.0, low_inclusive=False, error=_E
+    )
+    delta = number("delta", cfg["delta"], low=0.0, what="a finite number >= 0", error=_E)
+    bonus = number("goal_bonus", cfg["goal_bonus"], error=_E)
+    max_steps = (
+        3 * n_nodes  # None: the default horizon
+        if cfg["max_steps"] is None
+        else integer("max_steps", cfg["max_steps"], low=1, high=INT32_MAX, error=_E)
+    )
+    # infinity is meaningful here: every robot observes every other
+    hops = number("sensing_hops", cfg["sensing_hops"], low=0.0, allow_inf=True, error=_E)
+    shaping = number("shaping_coef", cfg["shaping_coef"], error=_E)
+    scale = number("reward_scale", cfg["reward_scale"], low=0.0, low_inclusive=False, error=_E)
     comm = cfg["comm_graph"]
-    if comm is not None:
-        c_arr = np.asarray(comm)
-        if c_arr.shape != (n_robots, n_robots):
-            raise GraphFormatError(f"comm_graph must be a {n_robots}x{n_robots} 0/1 matrix")
-        comm = jnp.asarray(c_arr.astype(bool))
+    if comm is not None:  # None: neighbours within sensing_hops
+        comm = jnp.asarray(bool_matrix("comm_graph", comm, (n_robots, n_robots), error=_E))
 
     adj_cost = np.zeros((n_nodes, n_nodes))
     edge_id = np.full((n_nodes, n_nodes), -1, np.int32)
@@ -489,11 +507,15 @@ def load_graph(path: str | os.PathLike, **overrides: Any) -> GraphEnv:
 
     Every problem raises :class:`GraphFormatError` with the file name and the problem.
     """
+    if not isinstance(path, str | os.PathLike):  # open() would take an int as a descriptor
+        raise GraphFormatError(f"path must be a file name, got {path!r}")
     try:
         with open(path, encoding="utf-8") as fh:
             text = fh.read()
     except OSError as err:
-        raise GraphFormatError(f"cannot read graph file {path}: {err.strerror}") from None
+        raise GraphFormatError(f"cannot read graph file {path}: {err.strerror or err}") from None
+    except UnicodeDecodeError:
+        raise GraphFormatError(f"graph file {path} is not UTF-8 text") from None
     return _from_text(text, str(path), overrides)
 
 
@@ -502,13 +524,15 @@ def _from_text(text: str, where: str, overrides: dict[str, Any]) -> GraphEnv:
         data = json.loads(text)
     except json.JSONDecodeError as err:
         raise GraphFormatError(f"graph file {where} is not valid JSON: {err}") from None
+    except RecursionError:
+        raise GraphFormatError(f"graph file {where} is not valid JSON: nested too deeply") from None
     if not isinstance(data, dict):
         raise GraphFormatError(f"graph file {where} must hold a JSON object")
     for key in JSON_EXTRA_KEYS:
         data.pop(key, None)
     try:
         return make_graph(**{**data, **overrides})
-    except GraphFormatError as err:
+    except InvalidParamError as err:  # GraphFormatError, or a validator's own error
         raise GraphFormatError(f"graph file {where}: {err}") from None
 
 

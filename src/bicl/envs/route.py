@@ -23,7 +23,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from bicl.envs.protocol import ContinuousMoves, Environment
+from bicl.envs.params import INT32_MAX, bool_matrix, integer, matrix, number
+from bicl.envs.protocol import ContinuousMoves, Environment, ExactSpace
 from bicl.errors import InvalidParamError
 
 
@@ -205,6 +206,41 @@ class RouteEnv(Environment):
     def shaping(self, state: RouteState, next_state: RouteState, gamma: float) -> jax.Array:
         return self.params.shaping_coef * jnp.sum(gamma * next_state.pos - state.pos)
 
+    def exact_space(self) -> ExactSpace:
+        """Integer velocities ``0..floor(v_max)`` from the all-at-0 start: positions stay on
+        the lattice ``{0, 1, .., ceil(L) - 1, L}`` (``docs/optimum.md``)."""
+        p = self.params
+        if float(p.start_spread) != 0.0:
+            raise InvalidParamError(
+                "the exact optimum needs the all-at-0 start (start_spread = 0), "
+                f"got start_spread = {float(p.start_spread)}"
+            )
+        length = float(p.length)
+        vals = np.append(np.arange(math.ceil(length), dtype=np.float64), length)
+        n_vel = int(math.floor(float(p.v_max) + 1e-9)) + 1
+        last = len(vals) - 1
+        cand = np.broadcast_to(np.arange(n_vel, dtype=np.float32), (len(vals), n_vel)).copy()
+        ok = np.ones((len(vals), n_vel), bool)
+        ok[last, 1:] = False  # an arrived robot stays and guards at speed 0 whatever it is told
+        values = jnp.asarray(vals, jnp.float32)
+        s0 = self.reset(jax.random.PRNGKey(0))
+
+        def make_state(idx):
+            return s0.replace(pos=values[idx])
+
+        def local_index(state):
+            return jnp.where(state.pos >= length, last, jnp.round(state.pos)).astype(jnp.int32)
+
+        label = f"integer velocities 0..{n_vel - 1}"
+        return ExactSpace(vals, cand, ok, make_state, local_index, label)
+
+    def plot_execution(self, rollout, path, title: str) -> str:
+        """Position against time, coloured by guard target (``bicl.plots``)."""
+        from bicl.plots import plot_route_trajectory
+
+        plot_route_trajectory(self, rollout, path, title=title)
+        return "Decentralised route execution"
+
 
 # --------------------------------------------------------------------------------------------
 # construction and validation
@@ -226,90 +262,58 @@ ROUTE_DEFAULTS: dict[str, Any] = dict(
 )
 
 
-def _num(name: str, value: Any) -> float:
-    try:
-        out = float(value)
-    except (TypeError, ValueError):
-        raise InvalidParamError(f"{name} must be a number, got {value!r}") from None
-    if math.isnan(out):
-        raise InvalidParamError(f"{name} must be a number, got nan")
-    return out
-
-
-def _int(name: str, value: Any) -> int:
-    out = _num(name, value)
-    if isinstance(value, bool) or not out.is_integer():
-        raise InvalidParamError(f"{name} must be an integer, got {value!r}")
-    return int(out)  # int(value) would fail on strings such as "3.0"
-
-
 def make_route(**overrides: Any) -> RouteEnv:
-    """Build a route environment from ``ROUTE_DEFAULTS`` updated by ``overrides`` (validated)."""
+    """Build a route environment from ``ROUTE_DEFAULTS`` updated by ``overrides`` (validated).
+
+    Every parameter goes through a validator of :mod:`bicl.envs.params`; any problem raises
+    :class:`InvalidParamError` with a one-line message naming the parameter.
+    """
     unknown = sorted(set(overrides) - set(ROUTE_DEFAULTS))
     if unknown:
         raise InvalidParamError(
             f"unknown route parameter {unknown[0]!r}; known: {', '.join(sorted(ROUTE_DEFAULTS))}"
         )
     cfg = {**ROUTE_DEFAULTS, **overrides}
-    n = _int("n_robots", cfg["n_robots"])
-    if n < 1:
-        raise InvalidParamError(f"n_robots must be >= 1, got {n}")
-    max_steps = _int("max_steps", cfg["max_steps"])
-    if max_steps < 1:
-        raise InvalidParamError(f"max_steps must be >= 1, got {max_steps}")
-    length = _num("length", cfg["length"])
-    v_max = _num("v_max", cfg["v_max"])
-    beta = _num("beta", cfg["beta"])
-    if not (math.isfinite(length) and length > 0):
-        raise InvalidParamError(f"length must be a positive number, got {length}")
-    if not (math.isfinite(v_max) and v_max > 0):
-        raise InvalidParamError(f"v_max must be > 0, got {v_max}")
-    if not 0.0 < beta < 1.0:
-        raise InvalidParamError(f"beta must be in (0, 1), got {beta}")
-    delta, bonus = _num("delta", cfg["delta"]), _num("goal_bonus", cfg["goal_bonus"])
-    spread = _num("start_spread", cfg["start_spread"])
-    if not 0.0 <= spread <= length:
-        raise InvalidParamError(f"start_spread must be in [0, length], got {spread}")
-    radius = _num("sensing_radius", cfg["sensing_radius"])
-    if radius < 0:
-        raise InvalidParamError(f"sensing_radius must be >= 0, got {radius}")
-    try:
-        zones = np.asarray(cfg["zones"], dtype=np.float64)
-    except (TypeError, ValueError):
-        zones = None
-    if zones is not None and zones.size == 0:
-        zones = zones.reshape(0, 4)
-    if zones is None or zones.ndim != 2 or zones.shape[1] != 4:
-        raise InvalidParamError(
-            "zones must be a list of [start, peak position, end, peak value] rows"
-        )
+    n = integer("n_robots", cfg["n_robots"], low=1, high=INT32_MAX)
+    max_steps = integer("max_steps", cfg["max_steps"], low=1, high=INT32_MAX)
+    length = number("length", cfg["length"], low=0.0, low_inclusive=False)
+    v_max = number("v_max", cfg["v_max"], low=0.0, low_inclusive=False)
+    beta = number("beta", cfg["beta"], low=0.0, high=1.0, low_inclusive=False, high_inclusive=False)
+    delta, bonus = number("delta", cfg["delta"]), number("goal_bonus", cfg["goal_bonus"])
+    spread = number(
+        "start_spread", cfg["start_spread"], low=0.0, high=length, what=f"in [0, length = {length}]"
+    )
+    # infinity is meaningful here: every robot senses every other (the default)
+    radius = number("sensing_radius", cfg["sensing_radius"], low=0.0, allow_inf=True)
+    zones = matrix(
+        "zones",
+        cfg["zones"],
+        (None, 4),
+        what="a list of [start, peak position, end, peak value] rows",
+    )
     for j, (a, d, b, peak) in enumerate(zones):
-        if not np.all(np.isfinite([a, d, b, peak])):
-            raise InvalidParamError(f"zone {j + 1} has a non-finite value")
         if not (a < b and a <= d <= b):
             raise InvalidParamError(
-                f"zone {j + 1} must satisfy start < end and start <= peak position <= end"
+                f"zones[{j}] must satisfy start < end and start <= peak position <= end, "
+                f"got {zones[j].tolist()}"
             )
         if peak < 0:
-            raise InvalidParamError(f"zone {j + 1} peak value must be >= 0, got {peak}")
+            raise InvalidParamError(f"zones[{j}] peak value must be >= 0, got {peak}")
     graph = cfg["comm_graph"]
-    if graph is not None:
-        g = np.asarray(graph)
-        if g.shape != (n, n):
-            raise InvalidParamError(f"comm_graph must be a {n}x{n} 0/1 matrix")
-        graph = jnp.asarray(g.astype(bool))
+    if graph is not None:  # None: neighbours within sensing_radius
+        graph = jnp.asarray(bool_matrix("comm_graph", graph, (n, n)))
     params = RouteParams(
         n_robots=n,
         max_steps=max_steps,
         guard_bound=1 + overlap_depth(zones, length),
-        reward_scale=_num("reward_scale", cfg["reward_scale"]),
+        reward_scale=number("reward_scale", cfg["reward_scale"], low=0.0, low_inclusive=False),
         length=length,
         v_max=v_max,
         beta=beta,
         delta=delta,
         goal_bonus=bonus,
         start_spread=spread,
-        shaping_coef=_num("shaping_coef", cfg["shaping_coef"]),
+        shaping_coef=number("shaping_coef", cfg["shaping_coef"]),
         sensing_radius=radius,
         zones=jnp.asarray(zones, jnp.float32),
         comm_graph=graph,
