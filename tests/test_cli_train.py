@@ -115,7 +115,7 @@ def test_train_eval_resume_end_to_end(tmp_path, capsys):
     assert main(_train(out, "--c", "10", *TINY)) == 0
     shown = capsys.readouterr().out
     assert "T-Reward" in shown and f"report:  {out / 'report.md'}" in shown
-    assert "trajectory.png" in shown
+    assert "execution.png" in shown
     assert json.loads((out / "summary.json").read_text())["episodes"] == 32
 
     assert main(["eval", str(out), "--episodes", "3", "--json"]) == 0

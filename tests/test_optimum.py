@@ -278,6 +278,7 @@ def test_optimum_return_and_gap():
     env = make_route(**TINY_ROUTE)
     v = optimum_return(env)
     assert v == exact_optimum(env).team_return
+    assert bicl.exact_optimum(env).team_return == v  # the top-level export is the same solver
     assert optimum_return(bicl.make("route/N10_M4")) is None  # too large
     assert optimum_return(bicl.make("route/N3_M3", start_spread=1.0)) is None  # random start
     assert optimality_gap(-20.0, -25.0) == pytest.approx(0.25)
@@ -345,10 +346,8 @@ def test_command_json_and_plots(tmp_path, capsys):
 
 
 def test_relevant_guard_pruning_keeps_the_guard_value():
-    from bicl.optimum import _guard_env
-
     env = bicl.make("graph/dense_3_10/2")
-    pruned = _guard_env(env)
+    pruned = env.exact_guard_env()
     assert type(pruned) is not type(env)
     # random joint nodes and random valid moves (often onto shared edges: few nodes)
     rng = np.random.default_rng(0)
@@ -377,3 +376,17 @@ def test_bucketing_by_option_count_keeps_the_value(monkeypatch):
         monkeypatch.undo()
         assert bucketed.team_return == pytest.approx(plain.team_return, abs=1e-5)
         assert bucketed.n_evals < plain.n_evals
+
+
+def test_task_without_exact_space_has_no_optimum():
+    from pathlib import Path
+
+    from bicl.errors import InvalidParamError
+    from bicl.optimum import optimum_return
+
+    example = Path(__file__).resolve().parents[1] / "examples" / "shield_corridor.py"
+    env = bicl.make(f"{example}:make_corridor")
+    assert env.exact_space() is None
+    with pytest.raises(InvalidParamError, match="defines no exact_space"):
+        bicl.exact_optimum(env)
+    assert optimum_return(env) is None

@@ -2,9 +2,17 @@
 
 from bicl import _xla  # noqa: F401  (first: sets XLA flags before JAX starts)
 from bicl.alignment import alignment_penalty, penalty_schedule
-from bicl.envs.protocol import ContinuousMoves, DiscreteMoves, Environment, Step, step
+from bicl.envs.protocol import (
+    ContinuousMoves,
+    DiscreteMoves,
+    Environment,
+    ExactSpace,
+    Step,
+    step,
+)
 from bicl.envs.registry import list_envs, make
 from bicl.errors import BiclError, InvalidParamError, TooLargeError, UnknownEnvError
+from bicl.optimum import OptimumResult, exact_optimum
 from bicl.solvers.lower_level import solve_guards
 
 __version__ = "0.1.0"
@@ -14,11 +22,14 @@ __all__ = [
     "ContinuousMoves",
     "DiscreteMoves",
     "Environment",
+    "ExactSpace",
     "InvalidParamError",
+    "OptimumResult",
     "Step",
     "TooLargeError",
     "UnknownEnvError",
     "alignment_penalty",
+    "exact_optimum",
     "list_envs",
     "make",
     "penalty_schedule",

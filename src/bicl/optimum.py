@@ -44,16 +44,13 @@ import itertools
 import math
 import resource
 import time
-from collections.abc import Callable
 from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from bicl.envs.graph import GraphEnv
-from bicl.envs.protocol import DiscreteMoves, Environment, step
-from bicl.envs.route import RouteEnv
+from bicl.envs.protocol import Environment, ExactSpace, step
 from bicl.errors import InvalidParamError, TooLargeError
 from bicl.solvers.lower_level import solve_guards
 
@@ -112,118 +109,23 @@ class OptimumResult:
 
 
 # --------------------------------------------------------------------------------------------
-# per-task discretisation
+# per-task discretisation (the task's own ``exact_space``)
 
 
-@dataclasses.dataclass(frozen=True)
-class _Space:
-    """One task's per-robot local states and moves, as the DP sees them.
-
-    ``move_cand[v, k]`` is move slot ``k`` of a robot in local state ``v`` and ``move_ok[v, k]``
-    whether it exists (slot 0 always does). ``make_state`` (int[n] local indices -> env state)
-    and ``local_index`` (env state -> int[n]) are JAX-traceable.
-    """
-
-    values: np.ndarray  # [P] per-robot local state values (for the trajectory)
-    move_cand: np.ndarray  # [P, D]
-    move_ok: np.ndarray  # bool[P, D]
-    make_state: Callable[[jax.Array], Any]
-    local_index: Callable[[Any], jax.Array]
-    action_set: str
-
-
-def _route_space(env) -> _Space:
-    p = env.params
-    if float(p.start_spread) != 0.0:
+def _space_for(env: Environment) -> ExactSpace:
+    space = env.exact_space()
+    if space is None:
         raise InvalidParamError(
-            "the exact optimum needs the all-at-0 start (start_spread = 0), "
-            f"got start_spread = {float(p.start_spread)}"
+            f"no exact optimum for {type(env).__name__}: the task defines no exact_space()"
         )
-    length = float(p.length)
-    vals = np.append(np.arange(math.ceil(length), dtype=np.float64), length)
-    n_vel = int(math.floor(float(p.v_max) + 1e-9)) + 1
-    last = len(vals) - 1
-    cand = np.broadcast_to(np.arange(n_vel, dtype=np.float32), (len(vals), n_vel)).copy()
-    ok = np.ones((len(vals), n_vel), bool)
-    ok[last, 1:] = False  # an arrived robot stays and guards at speed 0 whatever it is told
-    values = jnp.asarray(vals, jnp.float32)
-    s0 = env.reset(jax.random.PRNGKey(0))
-
-    def make_state(idx):
-        return s0.replace(pos=values[idx])
-
-    def local_index(state):
-        return jnp.where(state.pos >= length, last, jnp.round(state.pos)).astype(jnp.int32)
-
-    return _Space(vals, cand, ok, make_state, local_index, f"integer velocities 0..{n_vel - 1}")
-
-
-def _graph_space(env) -> _Space:
-    s0 = env.reset(jax.random.PRNGKey(0))
-    n_nodes = int(env.move_space.n)
-    # each node's valid moves from the task's own mask (robot 0 at that node)
-    masks = np.asarray(
-        jax.vmap(lambda v: env.move_mask(s0.replace(node=jnp.full_like(s0.node, v)))[0])(
-            jnp.arange(n_nodes)
-        )
-    )
-    opts = [
-        [v] + [int(u) for u in np.flatnonzero(masks[v]) if u != v]  # slot 0 = stay
-        for v in range(n_nodes)
-    ]
-    if not all(masks[v, v] for v in range(n_nodes)):
-        raise InvalidParamError("the exact optimum needs staying to be a valid move everywhere")
-    d = max(len(o) for o in opts)
-    cand = np.zeros((n_nodes, d), np.int32)
-    ok = np.zeros((n_nodes, d), bool)
-    for v, o in enumerate(opts):
-        cand[v, : len(o)] = o
-        ok[v, : len(o)] = True
-
-    def make_state(idx):
-        return s0.replace(node=idx.astype(s0.node.dtype))
-
-    def local_index(state):
-        return state.node.astype(jnp.int32)
-
-    return _Space(np.arange(n_nodes), cand, ok, make_state, local_index, "every valid move")
-
-
-def _space_for(env: Environment) -> _Space:
-    if isinstance(env, RouteEnv):
-        return _route_space(env)
-    if isinstance(env, GraphEnv) and isinstance(env.move_space, DiscreteMoves):
-        return _graph_space(env)
-    raise InvalidParamError(
-        f"no exact optimum for {type(env).__name__}: it supports the route and graph tasks"
-    )
-
-
-class _RelevantGuardsGraph(GraphEnv):
-    """The graph task with a guard feasible only on an edge another robot traverses this step.
-
-    Only such a guard changes ``utility`` (a guarded edge discounts the *other* robots on it),
-    so every joint guard has a feasible twin here with the same utility (its irrelevant guards
-    set to none): the maximum over guards, hence the DP's value, is unchanged, while the
-    enumeration shrinks from ``K^n`` to ``k^n`` with ``k`` the pair's own count.
-    """
-
-    def guard_mask(self, state, x):
-        mask = super().guard_mask(state, x)
-        p = self.params
-        new = self.effective_moves(state, x)
-        moving = (new != state.node) & ~self.arrived(state)
-        edge = jnp.where(moving, p.edge_id[state.node, new], -1)  # [n]
-        on = edge[None, :] == jnp.arange(self.n_edges)[:, None]  # [E, n]: robot i traverses e
-        others = jnp.sum(on, axis=1)[None, :] - on.T  # [k, E]: robots other than k on e
-        return mask.at[:, 1:].set(mask[:, 1:] & (others > 0))
+    return space
 
 
 # --------------------------------------------------------------------------------------------
 # symmetry
 
 
-def is_symmetric(env: Environment, space: _Space | None = None, n_samples: int = 16) -> bool:
+def is_symmetric(env: Environment, space: ExactSpace | None = None, n_samples: int = 16) -> bool:
     """Whether permuting robots (with their moves and guards) leaves the utility, the goal bonus,
     the successor, the guard mask and arrival permuted alike, on random valid samples.
 
@@ -275,14 +177,6 @@ def _padded(fn, batch: int, idx: np.ndarray, xs: np.ndarray):
     return jax.tree.map(lambda a: np.asarray(a)[:take], out)
 
 
-def _guard_env(env: Environment) -> Environment:
-    """The environment the DP's guard enumeration runs on: ``env`` itself, or for the graph task
-    a copy that drops guards no other robot's edge needs this step (same optimal value)."""
-    if type(env) is GraphEnv:
-        return _RelevantGuardsGraph(params=env.params)
-    return env
-
-
 def count_states(p_local: int, n: int, symmetric: bool = True) -> int:
     """Joint states over ``p_local`` per-robot states: multisets when symmetric, else tuples."""
     return math.comb(p_local + n - 1, n) if symmetric else p_local**n
@@ -315,7 +209,7 @@ def _pair_counts(states: np.ndarray, n_ok: np.ndarray, symmetric: bool) -> np.nd
     return num // den
 
 
-def _valid_moves(space: _Space, states: np.ndarray, slots: np.ndarray, symmetric: bool):
+def _valid_moves(space: ExactSpace, states: np.ndarray, slots: np.ndarray, symmetric: bool):
     """bool[B, A]: which joint slot tuples are kept for each state (same order as counted)."""
     ok = np.ones((len(states), len(slots)), bool)
     for i in range(states.shape[1]):
@@ -408,7 +302,7 @@ def exact_optimum(
 
     # pass 1: each pair's largest per-robot count of (relevant) feasible guards, so the exact
     # enumeration runs at k^n for the pair's own k instead of the task-wide bound K^n
-    senv = _guard_env(env)
+    senv = env.exact_guard_env()
     k_bound = min(senv.guard_options_bound, senv.n_guards)
     # (small instances skip it: one compilation is cheaper than the pass)
     per_k = hasattr(getattr(senv, "params", None), "guard_bound")

@@ -42,16 +42,14 @@ def as_rollout(env: Environment, result: OptimumResult) -> Rollout:
     )
 
 
-def plot_optimum(env: Environment, result: OptimumResult, path: str | Path, title=None) -> Path:
-    """Draw the optimal trajectory to ``path`` (route: position vs time; graph: drawings)."""
-    from bicl.envs.route import RouteEnv
-    from bicl.plots import plot_graph_execution, plot_route_trajectory
-
+def plot_optimum(
+    env: Environment, result: OptimumResult, path: str | Path, title=None
+) -> Path | None:
+    """Draw the optimal trajectory to ``path`` with the task's own ``plot_execution`` (route:
+    position vs time; graph: drawings); None when the task draws nothing."""
     title = title or (
         f"exact optimum ({result.action_set}): return {result.team_return:.2f}, "
         f"{result.steps} steps"
     )
-    rollout = as_rollout(env, result)
-    if isinstance(env, RouteEnv):
-        return plot_route_trajectory(env, rollout, path, title=title)
-    return plot_graph_execution(env, rollout, path, title=title)
+    drawn = env.plot_execution(as_rollout(env, result), path, title)
+    return None if drawn is None else Path(path)

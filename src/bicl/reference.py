@@ -1,7 +1,7 @@
 """Reference teams: the naive team and the uniformly random team (task-agnostic).
 
 Both speak only to the environment protocol, so every task that implements it (and, for the
-naive team, the hooks ``n_naive_options`` / ``naive_moves``) gets them for free.
+naive team, the optional capability ``n_naive_options`` / ``naive_moves``) gets them for free.
 
 * **Naive team** (the authors' earlier route paper): each variant ``option`` of
   ``env.naive_moves`` (on the route task: all robots at one constant speed) is rolled out with
@@ -140,6 +140,9 @@ def reference(
 ) -> dict[str, float | int | None]:
     """Reference returns of ``env``: ``naive``, ``naive_option``, ``random`` and ``optimum``.
 
+    ``naive`` and ``naive_option`` are ``None`` when the task defines no naive team
+    (``env.has_naive_team`` is False); the random team exists for every task.
+
     The random team is averaged over ``episodes`` episodes; the naive team over the same number
     of resets per variant (identical episodes when the reset is deterministic). ``optimum`` is
     the exact centralised optimum (:func:`bicl.optimum.optimum_return`; ``None`` when the
@@ -148,7 +151,9 @@ def reference(
     from bicl.optimum import optimum_return
 
     k_naive, k_random = jax.random.split(key)
-    naive, option = naive_team_return(env, k_naive, episodes)
+    naive, option = None, None
+    if env.has_naive_team:
+        naive, option = naive_team_return(env, k_naive, episodes)
     return {
         "naive": naive,
         "naive_option": option,

@@ -46,7 +46,8 @@ def run(args) -> int:
     if args.plot:
         from bicl.optimum_plots import plot_optimum
 
-        plot = str(plot_optimum(env, res, args.plot))
+        drawn = plot_optimum(env, res, args.plot)
+        plot = None if drawn is None else str(drawn)
     if args.json:
         print(json.dumps({"env": args.env, **res.to_dict(), "plot": plot}))
         return 0

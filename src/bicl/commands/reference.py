@@ -64,9 +64,12 @@ def run(args) -> int:
     table.add_column("team")
     table.add_column("return", justify="right")
     table.add_column("note")
-    table.add_row(
-        "naive", f"{result['naive']:.2f}", f"best variant: option {result['naive_option']}"
-    )
+    if result["naive"] is None:
+        table.add_row("naive", "n/a", "the task defines no naive team")
+    else:
+        table.add_row(
+            "naive", f"{result['naive']:.2f}", f"best variant: option {result['naive_option']}"
+        )
     table.add_row("random", f"{result['random']:.2f}", "uniform moves, uniform feasible guards")
     opt = result.get("optimum")
     table.add_row(
@@ -78,7 +81,7 @@ def run(args) -> int:
             if known is not None
             else "skipped (--no-optimum)"
             if args.no_optimum
-            else "n/a: too large or random start"
+            else "n/a: too large, a random start, or the task has no exact_space()"
             if opt is None
             else "solved now"
         ),

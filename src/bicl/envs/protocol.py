@@ -19,10 +19,13 @@ Conventions (``n`` robots, ``Y`` guard options, ``X`` discrete moves):
 from __future__ import annotations
 
 import abc
+import dataclasses
+from collections.abc import Callable
 from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 
@@ -39,6 +42,25 @@ class DiscreteMoves:
     """Move ``x^i`` is an index in ``[0, n)``, restricted by ``Environment.move_mask``."""
 
     n: int = struct.field(pytree_node=False)
+
+
+@dataclasses.dataclass(frozen=True)
+class ExactSpace:
+    """A task's per-robot local states and moves, as the exact optimum's dynamic programme sees
+    them (``Environment.exact_space``).
+
+    ``move_cand[v, k]`` is move slot ``k`` of a robot in local state ``v`` and ``move_ok[v, k]``
+    whether it exists (slot 0 always does). ``make_state`` (int[n] local indices -> env state)
+    and ``local_index`` (env state -> int[n]) are JAX-traceable. The reset state must map to
+    local indices (a deterministic start on the lattice).
+    """
+
+    values: np.ndarray  # [P] per-robot local state values (for the trajectory)
+    move_cand: np.ndarray  # [P, D]
+    move_ok: np.ndarray  # bool[P, D]
+    make_state: Callable[[jax.Array], Any]
+    local_index: Callable[[Any], jax.Array]
+    action_set: str
 
 
 class Environment(struct.PyTreeNode, abc.ABC):
@@ -148,15 +170,40 @@ class Environment(struct.PyTreeNode, abc.ABC):
     def state_vector(self, state: Any) -> jax.Array:
         """float[state_dim]: the global state for centralised training."""
 
-    # ---- reference team ----------
+    # ---- optional capabilities ----------
+    # A task without one still trains, evaluates and reports: the runner, the report and the
+    # CLI check these members and say what is absent (``docs/protocol.md``).
+
     @property
     def n_naive_options(self) -> int:
-        """How many variants of the naive reference team exist (e.g. constant-speed levels)."""
-        raise NotImplementedError(f"{type(self).__name__} defines no naive reference team")
+        """How many variants of the naive reference team exist (e.g. constant-speed levels);
+        0 (the default) means the task defines no naive team."""
+        return 0
+
+    @property
+    def has_naive_team(self) -> bool:
+        """Whether the naive reference team (``naive_moves``) exists."""
+        return self.n_naive_options > 0
 
     def naive_moves(self, state: Any, option: jax.Array) -> jax.Array:
         """Moves of the naive team's variant ``option`` (its guards are chosen greedily)."""
         raise NotImplementedError(f"{type(self).__name__} defines no naive reference team")
+
+    def exact_space(self) -> ExactSpace | None:
+        """The per-robot local states and moves over which ``bicl.exact_optimum`` runs its
+        backward induction, or None (the default): the task has no exact optimum."""
+        return None
+
+    def exact_guard_env(self) -> Environment:
+        """An environment with the same optimal guard values whose guard enumeration is
+        smaller (guards that cannot change ``utility`` dropped); the exact optimum solves the
+        lower level on it. Default: the task itself."""
+        return self
+
+    def plot_execution(self, rollout: Any, path: Any, title: str) -> str | None:
+        """Draw one decentralised episode (an ``evaluation.Trajectory``) to the image ``path``
+        and return the report's heading for it, or None (the default): no drawing."""
+        return None
 
     def shaping(self, state: Any, next_state: Any, gamma: float) -> jax.Array:
         """Potential-based shaping ``F = gamma * phi(s') - phi(s)``; training signal only."""

@@ -1,12 +1,23 @@
-"""Name -> environment factories. ``bicl.make`` is the only place that reads env names."""
+"""Name -> environment factories. ``bicl.make`` is the only place that reads env names.
+
+A name is ``family/rest`` for a registered family (``route/N4_M4``, ``graph/dense_3_10/0``), or
+a user task ``path/to/file.py:factory`` / ``package.module:factory``: ``factory(**overrides)``
+(a function or the Environment class itself) must return an :class:`Environment`
+(``docs/protocol.md``).
+"""
 
 from __future__ import annotations
 
+import hashlib
+import importlib
+import importlib.util
+import sys
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 from bicl.envs.protocol import Environment
-from bicl.errors import UnknownEnvError
+from bicl.errors import InvalidParamError, UnknownEnvError
 
 # family -> factory(rest_of_name or None, **overrides)
 _FAMILIES: dict[str, Callable[..., Environment]] = {}
@@ -34,6 +45,8 @@ def make(name: str, **overrides: Any) -> Environment:
     _load_builtin()
     if not isinstance(name, str) or not name:
         raise UnknownEnvError(f"environment name must be a non-empty string, got {name!r}")
+    if ":" in name:
+        return _make_user_task(name, overrides)
     family, _, rest = name.partition("/")
     if family not in _FAMILIES:
         raise UnknownEnvError(
@@ -51,3 +64,64 @@ def _load_builtin() -> None:
 
     for module in _BUILTIN:
         importlib.import_module(module)
+
+
+# ---- user tasks: ``file.py:factory`` or ``module:factory`` ----------
+_USER_MODULES: dict[str, Any] = {}
+
+
+def canonical_name(name: str) -> str:
+    """``name`` with a user task's file made absolute (what a run directory records, so that
+    ``--resume`` finds the file from any working directory); other names unchanged."""
+    where, sep, attr = name.rpartition(":")
+    if sep and where.endswith(".py"):
+        return f"{Path(where).expanduser().resolve()}:{attr}"
+    return name
+
+
+def _user_module(where: str):
+    if where.endswith(".py"):
+        path = Path(where).expanduser().resolve()
+        key = str(path)
+        if key not in _USER_MODULES:
+            if not path.is_file():
+                raise UnknownEnvError(f"task file {where} does not exist")
+            # a stable module name per file: dataclasses and pickling look classes up in it
+            digest = hashlib.sha256(key.encode()).hexdigest()[:12]
+            mod_name = f"bicl_user_task_{path.stem}_{digest}"
+            spec = importlib.util.spec_from_file_location(mod_name, path)
+            module = importlib.util.module_from_spec(spec)
+            sys.modules[mod_name] = module
+            try:
+                spec.loader.exec_module(module)
+            except Exception as err:  # the user's code: report it on one line
+                del sys.modules[mod_name]
+                raise UnknownEnvError(
+                    f"cannot import task file {where}: {type(err).__name__}: {err}"
+                ) from None
+            _USER_MODULES[key] = module
+        return _USER_MODULES[key]
+    try:
+        return importlib.import_module(where)
+    except Exception as err:
+        raise UnknownEnvError(
+            f"cannot import task module {where!r}: {type(err).__name__}: {err}"
+        ) from None
+
+
+def _make_user_task(name: str, overrides: dict[str, Any]) -> Environment:
+    where, _, attr = name.rpartition(":")
+    if not where or not attr.isidentifier():
+        raise UnknownEnvError(f"a user task is FILE.py:FACTORY or MODULE:FACTORY, got {name!r}")
+    factory = getattr(_user_module(where), attr, None)
+    if not callable(factory):
+        raise UnknownEnvError(f"{where} defines no callable {attr!r}")
+    try:
+        env = factory(**overrides)
+    except (TypeError, ValueError) as err:
+        if isinstance(err, InvalidParamError):
+            raise
+        raise InvalidParamError(f"{name}: {err}") from None
+    if not isinstance(env, Environment):
+        raise InvalidParamError(f"{name} returned {type(env).__name__}, not a bicl.Environment")
+    return env

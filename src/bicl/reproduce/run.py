@@ -38,6 +38,7 @@ from typing import Any
 
 from bicl.errors import BiclError
 from bicl.reproduce.experiments import ORDER, TARGETS, Cell, Settings, Target
+from bicl.training.rundir import RUN_FORMAT
 
 
 @dataclasses.dataclass
@@ -110,6 +111,8 @@ def run_state(cell: Cell, run_dir: Path) -> tuple[str, int, str]:
     latest = _read(run_dir / "checkpoints" / "latest.json")
     if latest is None:
         return "restart", 0, "no checkpoint yet"
+    if config.get("format") != RUN_FORMAT:
+        return "restart", 0, f"its checkpoints are of run-directory format {config.get('format')}"
     done = int(latest.get("episode", 0))
     if done > cell.episodes:
         return "conflict", done, f"it trained {done} episodes, more than the {cell.episodes} asked"

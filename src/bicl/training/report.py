@@ -165,19 +165,37 @@ def report_markdown(summary: dict, config: dict) -> str:
     lines += ["| " + " | ".join(row) + " |" for row in table_rows(summary)]
     ref = summary.get("reference")
     if ref:
+        if ref["naive"] is None:
+            naive = "naive team: not defined by this task"
+            versus = ""
+        else:
+            naive = (
+                "naive team (the task's naive moves, best variant, greedy guards) "
+                f"**{ref['naive']:.2f}**"
+            )
+            versus = " " + " ".join(
+                f"c={e['c']:g}: T-Reward {e['t_reward_mean'] - ref['naive']:+.2f} vs naive."
+                for e in summary["per_c"]
+            )
+        optimum = ref.get("optimum")
         lines += [
             "",
             f"Reference teams on the same environment ({ref['episodes']} episodes, "
-            "`bicl reference`): naive team (all robots at the best constant speed, greedy "
-            f"guards) **{ref['naive']:.2f}**, random team **{ref['random']:.2f}**, exact "
-            f"centralised optimum (`bicl optimum`) **{_fmt(ref.get('optimum'))}**; opt. gap = "
-            "(optimum - T-Reward) / |optimum|. "
-            + " ".join(
-                f"c={e['c']:g}: T-Reward {e['t_reward_mean'] - ref['naive']:+.2f} vs naive."
-                for e in summary["per_c"]
-            ),
+            f"`bicl reference`): {naive}, random team **{ref['random']:.2f}**, exact "
+            "centralised optimum (`bicl optimum`) "
+            + (
+                f"**{_fmt(optimum)}**; opt. gap = (optimum - T-Reward) / |optimum|."
+                if optimum is not None
+                else "not available (too large, a random start, or no exact_space() for "
+                "this task)."
+            )
+            + versus,
         ]
+    else:
+        lines += ["", "Reference teams: not computed (`reference` is off for this run)."]
     lines += ["", f"`params_sha256`: `{summary['params_sha256']}`", ""]
+    if summary.get("absent"):
+        lines += [f"Not defined by this task: {', '.join(summary['absent'])}.", ""]
     if summary["plots"]:
         lines += ["## Plots", ""]
         for title, rel in summary["plots"].items():
@@ -209,8 +227,9 @@ def rich_table(summary: dict):
         table.add_row(*row)
     ref = summary.get("reference")
     if ref:
+        naive = "n/a" if ref["naive"] is None else f"{ref['naive']:.2f}"
         table.caption = (
-            f"reference teams: naive {ref['naive']:.2f}, random {ref['random']:.2f}, "
+            f"reference teams: naive {naive}, random {ref['random']:.2f}, "
             f"optimum {_fmt(ref.get('optimum'))}"
         )
         table.caption_justify = "left"

@@ -34,6 +34,13 @@ from typing import Any
 
 from bicl.errors import BiclError
 
+#: Version of the run-directory layout and of the checkpointed state's structure, written to
+#: ``config.json`` as ``format``. Bump it whenever a checkpoint written before could no longer be
+#: restored (a new field in a learner or replay state, a renamed metric). History:
+#: 1 = up to bicl 0.1.0 of 2026-12 (some of these lack the replay buffer's ``ended`` field);
+#: 2 = task capabilities, ``plots/execution.png`` for every task.
+RUN_FORMAT = 2
+
 #: every entry the runner creates in a run directory (``--force`` removes exactly these)
 RUN_ENTRIES: tuple[str, ...] = (
     "config.json",
@@ -115,6 +122,17 @@ def read_json(path: str | os.PathLike, what: str) -> Any:
         raise BiclError(f"{what} not found: {path}") from None
     except (OSError, json.JSONDecodeError) as err:
         raise BiclError(f"cannot read {what} {path}: {err}") from None
+
+
+def check_format(config: dict, where: str | os.PathLike) -> None:
+    """Refuse a run directory whose ``config.json`` has another :data:`RUN_FORMAT` (one line
+    naming both versions), before any of its checkpoints is read."""
+    found = config.get("format") if isinstance(config, dict) else None
+    if found != RUN_FORMAT:
+        raise BiclError(
+            f"{where} is a run directory of format {found} and this bicl reads format "
+            f"{RUN_FORMAT}; resume it with the bicl that wrote it, or train it again (--force)"
+        )
 
 
 # ---------------------------------------------------------------------------------------------

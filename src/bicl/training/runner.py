@@ -205,6 +205,8 @@ def env_summary(env: Any) -> dict:
 
     params = getattr(env, "params", None)
     if params is None or not dataclasses.is_dataclass(params):
+        params = env  # a task without a params record: its own fields (a flax dataclass)
+    if not dataclasses.is_dataclass(params):
         return {"n_robots": env.n_robots, "n_guards": env.n_guards, "max_steps": env.max_steps}
     return json.loads(
         json.dumps(
@@ -287,7 +289,7 @@ def resolve(
     Raises :class:`BiclError` (one line) on any problem; writes nothing.
     """
     from bicl.algos.base import HParams, TrainConfig, get_algorithm
-    from bicl.envs.registry import make
+    from bicl.envs.registry import canonical_name, make
 
     c_values = _c_list(c)
     seeds = _check_int("seeds", seeds, 1)
@@ -301,6 +303,7 @@ def resolve(
         if not isinstance(key, str) or not key.isidentifier():
             raise BiclError(f"environment override keys must be parameter names, got {key!r}")
     algo_cls = get_algorithm(algo)
+    env = canonical_name(env)
     env_obj = make(env, **overrides)
 
     train_names = [f.name for f in dataclasses.fields(TrainConfig) if f.name != "episodes"]
@@ -387,11 +390,12 @@ def _versions() -> dict:
 
 def plan_config(plan: Plan) -> dict:
     """The ``config.json`` content of a plan (fully resolved)."""
-    from bicl.training.rundir import to_jsonable
+    from bicl.training.rundir import RUN_FORMAT, to_jsonable
+
 
     return to_jsonable(
         {
-            "format": 1,
+            "format": RUN_FORMAT,
             "created": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
             "versions": _versions(),
             "env": {
@@ -482,7 +486,9 @@ def programs(plan: Plan) -> Programs:
             env_summary(plan.env),
             plan.algo_name,
             dataclass_dict(plan.algo.cfg),
-            dataclass_dict(plan.train),
+            # the budget only decides how often the chunk is called, so a resume to a longer
+            # budget reuses the programs compiled for the shorter one
+            {k: v for k, v in dataclass_dict(plan.train).items() if k != "episodes"},
             plan.iterations,
         ],
         sort_keys=True,
@@ -709,10 +715,11 @@ def _tb_values(point: dict, n_runs: int) -> list[dict]:
 
 def _reference(plan: Plan) -> dict | None:
     """Naive and random team returns on the run's environment (``bicl.reference``), over
-    ``eval_episodes`` episodes; None when disabled or the task has no naive-team hooks."""
+    ``eval_episodes`` episodes, and the exact optimum where known or small; None when disabled.
+    ``naive`` is None when the task defines no naive team."""
     import jax
 
-    if not plan.reference or not hasattr(plan.env, "naive_moves"):
+    if not plan.reference:
         return None
     from bicl.optimum import QUICK_LIMITS, optimum_return
     from bicl.reference import reference
@@ -720,8 +727,8 @@ def _reference(plan: Plan) -> dict | None:
     n = plan.train.eval_episodes
     refs = reference(plan.env, jax.random.PRNGKey(plan.seed), n, optimum=False)
     return {
-        "naive": float(refs["naive"]),
-        "naive_option": int(refs["naive_option"]),
+        "naive": refs["naive"],
+        "naive_option": refs["naive_option"],
         "random": float(refs["random"]),
         "episodes": n,
         # the shipped table, else computed only when small (a training never waits hours)
@@ -752,35 +759,18 @@ def _finish(plan: Plan, out: Path, runs: Any, history: list[dict], config: dict)
         out / "plots" / "curves.png",
         title=f"{plan.algo_name} on {plan.env_name}: RL-Reward (solid), T-Reward (dashed)",
         # the random team is usually far below and would flatten the curves: report.md has it
-        references=None if refs is None else {"naive team": refs["naive"]},
+        references=None if refs is None or refs["naive"] is None else {"naive team": refs["naive"]},
     )
     drawn["Learning curves"] = "plots/curves.png"
     first = jax.tree.map(lambda a: np.asarray(a)[0], jax.device_get(runs.algo))
-    env = plan.env
     ro = programs(plan).trajectory(first, jax.random.PRNGKey(plan.seed))
     ro = jax.device_get(ro)
     what = f"run 0 (seed index 0, c={cs[0]:g}), episode {history[-1]['episode']}"
-    from bicl.envs.route import RouteEnv
-
-    if isinstance(env, RouteEnv):
-        plots.plot_route_trajectory(
-            env,
-            ro,
-            out / "plots" / "trajectory.png",
-            title=f"decentralised execution of {what}: return {float(ro.ret):.2f}",
-        )
-        drawn["Decentralised route execution"] = "plots/trajectory.png"
-    else:
-        from bicl.envs.graph import GraphEnv
-
-        if isinstance(env, GraphEnv):
-            plots.plot_graph_execution(
-                env,
-                ro,
-                out / "plots" / "execution.png",
-                title=f"decentralised execution of {what}: return {float(ro.ret):.2f}",
-            )
-            drawn["Decentralised graph execution"] = "plots/execution.png"
+    title = f"decentralised execution of {what}: return {float(ro.ret):.2f}"
+    execution = out / "plots" / "execution.png"
+    heading = plan.env.plot_execution(ro, execution, title)
+    if heading is not None:
+        drawn[heading] = f"plots/{execution.name}"
     summary = report.summarize(
         history,
         plan.run_info,
@@ -791,6 +781,18 @@ def _finish(plan: Plan, out: Path, runs: Any, history: list[dict], config: dict)
         plots=drawn,
         reference=refs,
     )
+    from bicl.envs.protocol import Environment
+
+    # the optional task capabilities this run could not use (docs/protocol.md)
+    summary["absent"] = [
+        what
+        for what, missing in (
+            ("naive team (n_naive_options)", not plan.env.has_naive_team),
+            ("exact optimum (exact_space)", type(plan.env).exact_space is Environment.exact_space),
+            ("execution plot (plot_execution)", heading is None),
+        )
+        if missing
+    ]
     atomic_write_json(out / "summary.json", summary)
     report.write_report(out, summary, config)
     return Results(
@@ -871,12 +873,13 @@ def load_run(out: str | Path, episodes: int | None = None) -> tuple[Plan, Any, l
     """Plan, restored runs, metrics history and checkpoint record of a run directory."""
     import jax
 
-    from bicl.training.rundir import Checkpoints, read_json
+    from bicl.training.rundir import Checkpoints, check_format, read_json
 
     out = Path(out)
     if not out.is_dir():
         raise BiclError(f"run directory {out} does not exist")
     cfg = read_json(out / "config.json", "run configuration (is this a bicl run directory?)")
+    check_format(cfg, out)
     plan = plan_from_config(cfg, episodes)
     ckpts = Checkpoints(out / "checkpoints", plan.keep_checkpoints)
     if ckpts.latest() is None:
