@@ -20,6 +20,7 @@ import jax
 import numpy as np
 import pytest
 
+from bicl.alignment import penalty_schedule
 from bicl.cli import main
 from bicl.errors import BiclError
 from bicl.reproduce import Settings, reproduce
@@ -422,9 +423,28 @@ def test_budget_scales_the_schedule_and_the_paper_budget_keeps_it():
     (cell, *_) = t2.cells(Settings(episodes=2000, graph_configs=("dense_3_5",), graphs=1))
     assert cell.config["h"] == pytest.approx(600.0)
     assert cell.config["penalty_rate"] == pytest.approx(1e-2)
-    # the midpoint stays at the same fraction of the run: c_k(E) / c is the same
-    for episodes, h, rate in ((6000, 3000.0, 2e-3), (2000, 1000.0, 6e-3)):
-        assert 1 / (1 + np.exp(-rate * (episodes - h))) == pytest.approx(0.9975, abs=1e-4)
+
+    # the library's schedule with each cell's own h and penalty_rate: a short run follows the
+    # paper run's S-curve (same c_k / c at the same fraction of the run, the midpoint included)
+    def share(cell, episode):
+        return float(penalty_schedule(episode, 1.0, cell.config["penalty_rate"], cell.config["h"]))
+
+    graph = {"graph_configs": ("dense_3_5",), "graphs": 1}
+    for target, extra in ((t1, {}), (t2, graph)):
+        (paper_cell, *_) = target.cells(Settings(**extra))
+        short = target.cells(Settings(episodes=2000, **extra))
+        assert short and all(cell.episodes == 2000 for cell in short)
+        for cell in short:
+            for frac in (0.0, 0.25, paper_cell.config["h"] / paper_cell.episodes, 0.75, 1.0):
+                paper_share = share(paper_cell, frac * paper_cell.episodes)
+                assert share(cell, frac * 2000) == pytest.approx(paper_share, rel=1e-5), frac
+            assert share(cell, cell.config["h"]) == 0.5
+    (route_cell, *_) = t1.cells(Settings())
+    assert share(route_cell, 6000) == pytest.approx(0.9975, abs=1e-4)  # the paper's end value
+    assert share(route_cell, 0) == pytest.approx(0.0025, abs=1e-4)
+    rate, h = route_cell.config["penalty_rate"], route_cell.config["h"]
+    assert float(penalty_schedule(6000, 10.0, rate, h)) == pytest.approx(10 * 0.9975, abs=1e-3)
+    assert float(penalty_schedule(6000, 0.0, rate, h)) == 0.0  # c = 0: no penalty at all
 
 
 def test_cli_chooses_presets_and_graph_configurations(tmp_path, capsys):

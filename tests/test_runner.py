@@ -17,6 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from bicl.alignment import penalty_schedule
 from bicl.errors import BiclError
 from bicl.training import runner
 from bicl.training.report import params_sha256
@@ -85,6 +86,46 @@ def test_resume_bit_identical(full, tmp_path):
     cfg = json.loads((out / "config.json").read_text())
     assert cfg["train"]["episodes"] == 48
     assert cfg["resumed"][0]["from_episode"] == 16
+
+
+#: the real baselines (tests/test_reproduce.py resumes Bi-CL stand-ins), each on the cheapest
+#: task it takes (MADDPG needs continuous moves), with small networks and one 4-episode
+#: iteration per evaluation interval
+BASELINES = {
+    "maddpg": ("route/N3_M3", {"max_steps": 15}, {"ddpg.hidden": [16, 16]}),
+    "qmix": ("graph/dense_3_5/0", {}, {"qmix.hidden": [16, 16], "qmix.mixer_embed": 8}),
+    "mappo": ("graph/dense_3_5/0", {}, {"ppo.hidden": [16, 16]}),
+}
+BASELINE_CONFIG = {
+    "n_envs": 4, "eval_every": 4, "eval_episodes": 2, "batch_size": 16, "buffer_size": 256,
+    "warmup": 16, "updates_per_step": 1, "checkpoint_every": 1, "reference": False,
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("algo", sorted(BASELINES))
+def test_baseline_resume_bit_identical(algo, tmp_path):
+    """E episodes, then resumed to 2E, end as 2E uninterrupted ones: same parameters (hash) and
+    the same metric rows, bit for bit."""
+    env, overrides, algo_config = BASELINES[algo]
+    kw = dict(
+        seeds=1, seed=0, overrides=overrides, config={**BASELINE_CONFIG, **algo_config},
+        progress=False,
+    )  # fmt: skip
+    out = tmp_path / "resumed"
+    first = runner.train(env, algo, out=out, episodes=4, **kw)
+    assert json.loads((out / "checkpoints" / "latest.json").read_text())["episode"] == 4
+    resumed = runner.resume(out, episodes=8, progress=False)
+    # the resumed program compiled for 8 episodes serves the uninterrupted run (in-process cache)
+    full = runner.train(env, algo, out=tmp_path / "full", episodes=8, **kw)
+    assert resumed.summary["algo"] == full.summary["algo"] == algo
+    assert resumed.summary["episodes"] == full.summary["episodes"] == 8
+    assert first.params_sha256 != full.params_sha256  # the second interval did learn
+    assert resumed.params_sha256 == full.params_sha256
+    rows = read_metrics_jsonl(out / "metrics.jsonl")
+    assert [r["episode"] for r in rows] == [0, 4, 8]
+    assert _rows_without_wall(rows) == _rows_without_wall(
+        read_metrics_jsonl(full.out / "metrics.jsonl")
+    )
 
 
 def test_resume_of_finished_run_rewrites_outputs_only(full, tmp_path):
@@ -247,7 +288,7 @@ def test_run_directory_contents(full):
 
     for rel in summary["plots"].values():
         assert (out / rel).read_bytes()[:4] == b"\x89PNG"
-    assert set(summary["plots"].values()) == {"plots/curves.png", "plots/trajectory.png"}
+    assert set(summary["plots"].values()) == {"plots/curves.png", "plots/execution.png"}
     report = (out / "report.md").read_text()
     t_mean, (lo, hi) = summary["t_reward_mean"], summary["t_reward_ci95"]
     assert f"| 10 | 2 | {t_mean:.2f} | [{lo:.2f}, {hi:.2f}] |" in report
@@ -255,8 +296,8 @@ def test_run_directory_contents(full):
     ref = summary["reference"]
     assert ref["episodes"] == CONFIG["eval_episodes"] and ref["naive"] > ref["random"]
     assert (
-        f"naive team (all robots at the best constant speed, greedy guards) **{ref['naive']:.2f}**"
-        in report
+        "naive team (the task's naive moves, best variant, greedy guards) "
+        f"**{ref['naive']:.2f}**" in report
     )
     # the optimum (not in the shipped table for max_steps=15: computed, it is small)
     import bicl
@@ -273,10 +314,30 @@ def test_run_directory_contents(full):
 
 def test_c_grid_runs_in_one_program(tmp_path):
     out = tmp_path / "grid"
-    res = runner.train(ENV, out=out, episodes=16, **{**KW, "c": [0.0, 5.0], "seeds": 1})
+    # a steep schedule (midpoint at episode 12): c_k changes between the iterations of a chunk
+    config = {**KW["config"], "h": 12.0, "penalty_rate": 0.2}
+    kw = {**KW, "c": [0.0, 5.0], "seeds": 1, "config": config}
+    res = runner.train(ENV, out=out, episodes=16, **kw)
     assert [r["c"] for r in res.summary["runs"]] == [0.0, 5.0]
     assert [e["c"] for e in res.summary["per_c"]] == [0.0, 5.0]
+    cfg = json.loads((out / "config.json").read_text())
+    assert [r["hparams"] for r in cfg["runs"]] == [
+        {"c": c, "penalty_rate": 0.2, "h": 12.0} for c in (0.0, 5.0)
+    ]
     rows = read_metrics_jsonl(out / "metrics.jsonl")
+    assert {r["episode"] for r in rows} == {0, 16}
+    n_envs, every = cfg["train"]["n_envs"], cfg["train"]["eval_every"]
+    assert res.plan.iterations == every // n_envs == 2
+    for r in rows:
+        if r["episode"] == 0:
+            assert r["c_k"] is None  # no training iteration yet
+            continue
+        hp = cfg["runs"][r["run"]]["hparams"]
+        # each iteration takes c_k at the episode count it starts from (0, 8); a row holds the
+        # mean over the chunk's iterations
+        starts = np.arange(r["episode"] - every, r["episode"], n_envs)
+        want = np.mean(np.asarray(penalty_schedule(starts, hp["c"], hp["penalty_rate"], hp["h"])))
+        assert r["c_k"] == pytest.approx(float(want), rel=1e-6), r
     c_k = {r["c"]: r["c_k"] for r in rows if r["episode"] == 16}
     assert c_k[0.0] == 0.0 and c_k[5.0] > 0.0  # c = 0 disables the penalty
     assert "| 0 | 1 |" in (out / "report.md").read_text()
