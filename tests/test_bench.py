@@ -173,7 +173,7 @@ def test_train_bench_drivers_do_the_same_work():
     hp = HParams(c=10.0)
     state = algo.init(jax.random.PRNGKey(0), hp)
     loop = algo._loop(hp)
-    a, _ = drive_per_step(loop, state, jax.random.PRNGKey(1), 2)
+    a, _, _ = drive_per_step(loop, state, jax.random.PRNGKey(1), 2)
     b, _ = drive_compiled(loop, state, jax.random.PRNGKey(1), 2)
     assert int(a.episode) == int(b.episode) == 16
     for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):

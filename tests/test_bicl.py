@@ -158,10 +158,11 @@ def test_graph_training_runs_with_qmix_upper_level():
 
 
 def test_run_batch_blocks_agree_and_a_run_ignores_its_sweep():
-    """``run_batch``: all runs vmapped (-1) and one run at a time (1) compute the
-    same training, up to float rounding between programs (checked after one iteration: rounding
-    compounds over a run); one at a time, a run ends bit-identical whether it trains alone or
-    inside a sweep."""
+    """``run_batch``: all runs vmapped (-1) and one run at a time (1) compute the same
+    training, up to float rounding between programs (after one iteration: rounding compounds
+    over a run). In a vmapped block a run whose episodes ended early steps through masked
+    no-ops, so it ends bit for bit where it ends among identical runs; and a sweep is
+    reproducible bit for bit."""
     env = bicl.make("route/N3_M3", max_steps=20)
     cs = [0.0, 5.0, 10.0]
     keys = jax.random.split(jax.random.PRNGKey(0), 3)
@@ -183,13 +184,20 @@ def test_run_batch_blocks_agree_and_a_run_ignores_its_sweep():
             runs, m = chunk(runs, hps)
         return jax.tree.map(np.asarray, algo.parameters(runs.algo)), np.asarray(m["t_reward"])
 
-    first, _ = train(1, [0, 1, 2], 1)
-    other, _ = train(-1, [0, 1, 2], 1)
-    jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, atol=1e-5), first, other)
-    seq, t_seq = train(1, [0, 1, 2], 4)
-    alone, t_alone = train(1, [1], 4)
-    jax.tree.map(lambda a, b: np.testing.assert_array_equal(a[1], b[0]), seq, alone)
-    assert t_alone[0] == t_seq[1]
+    def close(a, b, i, j):
+        jax.tree.map(lambda x, y: np.testing.assert_allclose(x[i], y[j], atol=1e-5), a, b)
+
+    first, _ = train(1, [0, 1, 2, 1], 1)
+    other, _ = train(-1, [0, 1, 2, 1], 1)
+    for i in range(4):
+        close(first, other, i, i)
+    # run 0 among different runs (other episode lengths, other c) and among copies of itself
+    mixed, t_mixed = train(-1, [0, 1, 2, 1], 3)
+    same, t_same = train(-1, [0, 0, 0, 0], 3)
+    jax.tree.map(lambda x, y: np.testing.assert_array_equal(x[0], y[0]), mixed, same)
+    assert t_mixed[0] == t_same[0]
+    again, _ = train(-1, [0, 1, 2, 1], 3)  # and a sweep is reproducible bit for bit
+    jax.tree.map(np.testing.assert_array_equal, mixed, again)
 
 
 def test_run_block_sizes(monkeypatch):

@@ -120,3 +120,31 @@ def test_qmix_nstep_target_uses_the_buffer_discount():
     want = float(jnp.mean((q - target) ** 2))
     _, info = learner.update(st_.learner, batch, jax.random.PRNGKey(2))
     np.testing.assert_allclose(float(info["td_loss"]), want, rtol=1e-5)
+
+
+@settings(max_examples=20, deadline=None)
+@given(
+    n_step=st.sampled_from([1, 3]),
+    active=st.lists(st.booleans(), min_size=1, max_size=12),
+    seed=st.integers(0, 2**31 - 1),
+)
+def test_masked_add_is_a_no_op_when_inactive(n_step, active, seed):
+    """A masked add with ``active = False`` leaves the buffer bit for bit as it was, so a
+    sequence of masked adds equals the sequence of the active adds alone (the runs-vmapped
+    loop relies on it); the buffer wraps around (capacity 8 transitions, 2 envs per add)."""
+    buf = make_replay(8, 2, 4, n_step=n_step, n_envs=2, gamma=0.9)
+    template = {"v": jnp.zeros(3), "valid": jnp.zeros((), bool), "ended": jnp.zeros((), bool)}
+    add = jax.jit(buf.add)
+    rng = np.random.default_rng(seed)
+    masked, plain = buf.init(template), buf.init(template)
+    for on in active:
+        batch = {
+            "v": jnp.asarray(rng.normal(size=(2, 3)), jnp.float32),
+            "valid": jnp.ones(2, bool),
+            "ended": jnp.asarray(rng.random(2) < 0.3),
+        }
+        masked = add(masked, batch, jnp.asarray(on))
+        if on:
+            plain = buf.add(plain, batch)
+    for a, b in zip(jax.tree.leaves(masked), jax.tree.leaves(plain), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))

@@ -19,3 +19,20 @@ def _prefer_plain_xla_cpu_fusions() -> None:
 
 
 _prefer_plain_xla_cpu_fusions()
+
+
+def _one_cpu_device_per_core() -> None:
+    # The trainer splits a sweep's runs over every local device; on CPU that needs one device
+    # per core (docs/performance.md). Only before JAX starts its CPU backend, and never over a
+    # count the user chose (JAX_NUM_CPU_DEVICES or the XLA flag).
+    if "JAX_NUM_CPU_DEVICES" in _os.environ or "device_count" in _os.environ.get("XLA_FLAGS", ""):
+        return
+    try:
+        import jax
+
+        jax.config.update("jax_num_cpu_devices", max(len(_os.sched_getaffinity(0)), 1))
+    except (AttributeError, RuntimeError, ValueError):  # too late (backend up) or no such option
+        pass
+
+
+_one_cpu_device_per_core()

@@ -42,8 +42,19 @@ class PerRobot:
         return jax.vmap(self.module.init)(keys, sample_input)
 
     def apply(self, params, inputs: jax.Array) -> jax.Array:
-        """``inputs`` [n, d] -> outputs [n, out] (robot i uses params[i])."""
-        return jax.vmap(self.module.apply)(params, inputs)
+        """``inputs`` [..., n, d] -> outputs [..., n, out] (robot i uses params[i]).
+
+        With leading batch axes (a sampled batch of states) the robot axis goes first, so each
+        layer is one matmul per robot over the whole batch, ``[n, B, d] @ [n, d, h]``: the same
+        products as applying the nets state by state (bitwise equal on XLA CPU, tested), with
+        far fewer and larger operations (``docs/performance.md``).
+        """
+        if inputs.ndim == 2:
+            return jax.vmap(self.module.apply)(params, inputs)
+        lead, d = inputs.shape[:-2], inputs.shape[-1]
+        x = jnp.moveaxis(inputs.reshape(-1, self.n, d), 1, 0)  # [n, B, d]
+        y = jax.vmap(self.module.apply)(params, x)  # [n, B, out]
+        return jnp.moveaxis(y, 0, 1).reshape(*lead, self.n, y.shape[-1])
 
 
 class QMixer(nn.Module):

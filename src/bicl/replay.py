@@ -39,13 +39,51 @@ def make_replay(
     if n_step < 1:
         raise ValueError(f"n_step must be >= 1, got {n_step}")
     if n_step == 1:
-        return fbx.make_item_buffer(
+        return ItemReplay(capacity, min_size, batch_size, add_batch)
+    return NStepReplay(capacity, min_size, batch_size, n_envs, n_step, gamma)
+
+
+class ItemReplay:
+    """A FIFO buffer of single transitions (a flashbax item buffer) whose ``add`` can be masked.
+
+    ``add(state, batch, active)`` with a traced ``active = False`` leaves the buffer unchanged by
+    writing back the rows it would overwrite and keeping the write index: a runs-vmapped loop
+    (``docs/performance.md``) then never selects between two copies of the whole storage.
+    """
+
+    def __init__(self, capacity: int, min_size: int, batch_size: int, add_batch: bool = True):
+        self.capacity, self.add_batch = capacity, add_batch
+        self._buf = fbx.make_item_buffer(
             max_length=capacity,
             min_length=min_size,
             sample_batch_size=batch_size,
             add_batches=add_batch,
         )
-    return NStepReplay(capacity, min_size, batch_size, n_envs, n_step, gamma)
+
+    def init(self, template: Any):
+        return self._buf.init(template)
+
+    def add(self, state, batch: dict, active: jax.Array | None = None):
+        if active is None:
+            return self._buf.add(state, batch)
+        n = jax.tree.leaves(batch)[0].shape[0] if self.add_batch else 1
+        slots = (state.current_index + jnp.arange(n)) % self.capacity
+        # item-buffer storage is [1, capacity, ...]: the rows this add would overwrite
+        old = jax.tree.map(
+            lambda e: e[0, slots] if self.add_batch else e[0, slots[0]], state.experience
+        )
+        kept = jax.tree.map(lambda new, o: jnp.where(active, new, o), batch, old)
+        new = self._buf.add(state, kept)
+        return new.replace(
+            current_index=jnp.where(active, new.current_index, state.current_index),
+            is_full=jnp.where(active, new.is_full, state.is_full),
+        )
+
+    def can_sample(self, state) -> jax.Array:
+        return self._buf.can_sample(state)
+
+    def sample(self, state, key: jax.Array):
+        return self._buf.sample(state, key)
 
 
 def replay_for(train, n_step: int = 1):
@@ -103,20 +141,34 @@ class NStepReplay:
 
     def __init__(self, capacity: int, min_size: int, batch_size: int, n_envs: int, n: int, gamma):
         self.gamma = gamma
+        self._max_time = max(capacity // n_envs, n)
         self._buf = fbx.make_trajectory_buffer(
             add_batch_size=n_envs,
             sample_batch_size=batch_size,
             sample_sequence_length=n,
             period=1,
             min_length_time_axis=max(math.ceil(min_size / n_envs), n),
-            max_length_time_axis=max(capacity // n_envs, n),  # capacity transitions in all
+            max_length_time_axis=self._max_time,  # capacity transitions in all
         )
 
     def init(self, template: Any):
         return self._buf.init(template)
 
-    def add(self, state, batch: dict):
-        return self._buf.add(state, jax.tree.map(lambda x: x[:, None], batch))
+    def add(self, state, batch: dict, active: jax.Array | None = None):
+        """Append one step of every env; a traced ``active = False`` leaves the buffer as it
+        was (see :class:`ItemReplay`)."""
+        if active is not None:
+            # storage is [n_envs, time, ...]: the time slot this add would overwrite
+            slot = state.current_index % self._max_time
+            old = jax.tree.map(lambda e: e[:, slot], state.experience)
+            batch = jax.tree.map(lambda new, o: jnp.where(active, new, o), batch, old)
+        new = self._buf.add(state, jax.tree.map(lambda x: x[:, None], batch))
+        if active is None:
+            return new
+        return new.replace(
+            current_index=jnp.where(active, new.current_index, state.current_index),
+            is_full=jnp.where(active, new.is_full, state.is_full),
+        )
 
     def can_sample(self, state) -> jax.Array:
         return self._buf.can_sample(state)

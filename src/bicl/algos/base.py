@@ -47,10 +47,11 @@ class TrainConfig:
     # critic then treats "never arriving" as unboundedly costly, which on the route task keeps
     # seeds from settling on waiting at the start; False treats the horizon as terminal
     bootstrap_truncation: bool = struct.field(pytree_node=False, default=True)
-    # runs of a sweep vmapped together: -1 = all of them; k > 0 = blocks of k, one block after
-    # another inside the same compiled program (lax.map); 0 = auto: 1 on CPU, all elsewhere.
-    # On CPU a vmapped run is 2x slower than a run alone: the batched stop condition of the
-    # lock-step while-loop makes every step select over the whole carry, replay buffer included
+    # runs of a sweep vmapped together on each device (the runs are first split over every
+    # local device; on CPU one device per core): -1 = all of a device's runs; k > 0 = blocks of
+    # k, one block after another in the same program (lax.map); 0 = auto: 1 on CPU, where a
+    # vmapped block costs more per run than the runs one after another, and all elsewhere
+    # (docs/performance.md)
     run_batch: int = struct.field(pytree_node=False, default=0)
 
 
@@ -72,8 +73,13 @@ class Algorithm(abc.ABC):
         """Initial learner state; must have an int ``episode`` field (episodes so far)."""
 
     @abc.abstractmethod
-    def iteration(self, state: Any, hp: HParams, key: jax.Array) -> tuple[Any, dict]:
-        """Collect ``train.n_envs`` episodes, learn, return the new state and scalar metrics."""
+    def iteration(
+        self, state: Any, hp: HParams, key: jax.Array, axis_name: str | None = None
+    ) -> tuple[Any, dict]:
+        """Collect ``train.n_envs`` episodes, learn, return the new state and scalar metrics.
+
+        ``axis_name`` names the vmapped runs axis when the trainer batches runs (a loop with a
+        data-dependent length uses it to keep one trip count per block)."""
 
     @abc.abstractmethod
     def decentralised_policy(self, state: Any) -> Policy:

@@ -95,8 +95,8 @@ class OffPolicyBaseline(Algorithm):
             episode=jnp.zeros((), jnp.int32),
         )
 
-    def iteration(self, state: OffPolicyState, hp: HParams, key: jax.Array):
-        return self.loop(state, key)
+    def iteration(self, state: OffPolicyState, hp: HParams, key: jax.Array, axis_name=None):
+        return self.loop(state, key, axis_name)
 
     def exploration_policy(self, state: OffPolicyState):
         """The policy that collects training data at ``state`` (exploration included)."""

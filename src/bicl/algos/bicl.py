@@ -146,8 +146,8 @@ class BiCL(Algorithm):
             self.upper.update_period,
         )
 
-    def iteration(self, state: BiCLState, hp: HParams, key: jax.Array):
-        new, metrics = self._loop(hp)(state, key)
+    def iteration(self, state: BiCLState, hp: HParams, key: jax.Array, axis_name=None):
+        new, metrics = self._loop(hp)(state, key, axis_name)
         metrics["c_k"] = self.c_k(state, hp)
         return new, metrics
 

@@ -72,7 +72,8 @@ class MAPPO(Algorithm):
     def init(self, key: jax.Array, hp: HParams) -> MAPPOState:
         return MAPPOState(ppo=self.ppo.init(key), episode=jnp.zeros((), jnp.int32))
 
-    def iteration(self, state: MAPPOState, hp: HParams, key: jax.Array):
+    def iteration(self, state: MAPPOState, hp: HParams, key: jax.Array, axis_name=None):
+        del axis_name  # a fixed-length scan: nothing to keep in step across runs
         return self.loop(state, key)
 
     def exploration_policy(self, state: MAPPOState):

@@ -10,6 +10,7 @@ from __future__ import annotations
 import time
 
 import jax
+import jax.numpy as jnp
 
 from bicl.algos.base import HParams, TrainConfig
 from bicl.algos.bicl import BiCL
@@ -51,12 +52,15 @@ def bench_train(
     state = jax.tree.map(lambda a: a[0], runs.algo)
     key = jax.random.PRNGKey(seed + 1)
     iterations = max(reference_episodes // train.n_envs, 1)
-    _, ref_s = drive_per_step(loop, state, key, iterations)
+    _, ref_s, steps = drive_per_step(loop, state, key, iterations)
     # like for like: the same iterations (same state, same keys, so the same episodes) as one
     # compiled program per iteration; the training rate above averages over the whole run,
     # whose early episodes are longer
     _, same_s = drive_compiled(loop, state, key, iterations)
     ref_done = iterations * train.n_envs
+    flops = step_flops(loop, state, key)
+    achieved = steps * flops["per_step"] / same_s
+    peak = matmul_rate()
 
     eps = done / run_s
     ref_eps = ref_done / ref_s
@@ -72,24 +76,83 @@ def bench_train(
         "compiled_same_episodes_per_s": same_eps,
         "ratio": same_eps / ref_eps,
         "final_t_reward": float(metrics["t_reward"][0]),
+        # FLOPs (XLA cost analysis of straight-line programs, so no loop is counted once)
+        "update_flops": flops["update"],
+        "act_flops": flops["act"],
+        "steps": steps,
+        "achieved_flops_per_s": achieved,
+        "matmul_flops_per_s": peak,
+        "fraction_of_peak": achieved / peak,
     }
+
+
+def program_flops(fn, *args) -> float:
+    """FLOPs of ``jit(fn)(*args)`` by XLA's cost analysis. It counts a loop body once, so
+    callers hand it straight-line programs."""
+    cost = jax.jit(fn).lower(*args).compile().cost_analysis()
+    cost = cost[0] if isinstance(cost, list | tuple) else cost
+    return float(cost.get("flops", 0.0))
+
+
+def step_flops(loop: OffPolicyLoop, state, key) -> dict:
+    """FLOPs of one lock-step step of ``loop`` at ``state`` (past warm-up): ``act`` for every env
+    plus ``updates_per_step`` learner updates, each phase of the update cycle counted once and
+    averaged. The env step and the replay add (element-wise, well under 1%) are left out."""
+    env, n = loop.env, loop.n_envs
+    storage = state.buffer
+    lean = state.replace(buffer=None)
+    batch = loop.buffer.sample(storage, key).experience
+    period = loop.update_period if loop.updates_per_step % loop.update_period == 0 else 1
+    phases = list(range(period)) if period > 1 else [None]
+    per_update = sum(
+        program_flops(lambda st, b, k, ph=ph: loop.learn(st, b, k, ph), lean, batch, key)
+        + program_flops(lambda s, k: loop.buffer.sample(s, k).experience, storage, key)
+        for ph in phases
+    ) / len(phases)
+    states = jax.vmap(env.reset)(jax.random.split(key, n))
+    act = program_flops(
+        lambda st, es, k: jax.vmap(lambda e, kk: loop.act(st, e, kk))(es, jax.random.split(k, n)),
+        state,
+        states,
+        key,
+    )
+    return {"update": per_update, "act": act, "per_step": act + loop.updates_per_step * per_update}
+
+
+def matmul_rate(size: int = 1024, reps: int = 10) -> float:
+    """FLOP/s of a float32 ``size``-cubed matmul in this process (the machine's practical peak
+    for dense work; median of ``reps``)."""
+    import numpy as np
+
+    a = jax.random.normal(jax.random.PRNGKey(0), (size, size), jnp.float32)
+    f = jax.jit(lambda x: x @ x)
+    jax.block_until_ready(f(a))
+    times = []
+    for _ in range(reps):
+        t = time.perf_counter()
+        jax.block_until_ready(f(a))
+        times.append(time.perf_counter() - t)
+    return 2.0 * size**3 / float(np.median(times))
 
 
 def drive_per_step(loop: OffPolicyLoop, state, key, iterations: int):
     """``iterations`` of ``loop`` driven from Python, one jitted call per lock-step env step
-    (the reference); returns the final state and the seconds taken after a warm-up."""
+    (the reference); returns the final state, the seconds taken after a warm-up and the
+    number of lock-step steps."""
     body, cond = jax.jit(loop.body), jax.jit(loop.cond)
     init, finish = jax.jit(loop.init), jax.jit(loop.finish)
     jax.block_until_ready(body(init(state, key)))  # compile
     t0 = time.perf_counter()
+    steps = 0
     for _ in range(iterations):
         key, k = jax.random.split(key)
         carry = init(state, k)
         while bool(cond(carry)):
             carry = body(carry)
+            steps += 1
         state, _ = finish(carry)
     jax.block_until_ready(state)
-    return state, time.perf_counter() - t0
+    return state, time.perf_counter() - t0, steps
 
 
 def drive_compiled(loop: OffPolicyLoop, state, key, iterations: int):

@@ -152,6 +152,46 @@ def _train_rows(r: dict) -> list[tuple[str, str]]:
             f"{r['compiled_same_episodes_per_s']:,.2f} episodes/s",
         ),
         ("ratio (same episodes)", f"{r['ratio']:.2f}x"),
+        (
+            "  FLOPs per update / achieved FLOP/s",
+            f"{r['update_flops'] / 1e6:.1f} M / {r['achieved_flops_per_s'] / 1e9:.1f} G",
+        ),
+        (
+            "  fraction of this process's matmul rate",
+            f"{r['fraction_of_peak']:.2f} of {r['matmul_flops_per_s'] / 1e9:.0f} GFLOP/s",
+        ),
+    ]
+
+
+def _sweep_args(p) -> None:
+    p.add_argument("--episodes", type=int, default=400, help="episodes per run (400)")
+    p.add_argument("--seeds", type=int, default=3, help="seeds per c (3)")
+    p.add_argument(
+        "--c", type=float, nargs="+", default=[0.0, 1.0, 5.0, 10.0, 50.0], help="c grid"
+    )
+
+
+def _sweep_run(env, args) -> dict:
+    from bicl.bench.sweep import bench_sweep
+    from bicl.errors import BiclError
+
+    if args.episodes < 200 or args.episodes % 200:
+        raise BiclError(f"--episodes must be a positive multiple of 200, got {args.episodes}")
+    if args.seeds < 1 or any(c < 0 for c in args.c):
+        raise BiclError("--seeds must be >= 1 and every --c >= 0")
+    return bench_sweep(env, cs=tuple(args.c), seeds=args.seeds, episodes=args.episodes)
+
+
+def _sweep_rows(r: dict) -> list[tuple[str, str]]:
+    return [
+        (f"one run, {r['episodes']} episodes", f"{r['one_run_s']:.1f} s"),
+        (f"sweep of {r['runs']} runs ({r['devices']} devices)", f"{r['sweep_s']:.1f} s"),
+        ("sweep_ratio (sweep / one run; R = no batching)", f"{r['sweep_ratio']:.2f}"),
+        ("projected Table I at 6000 episodes", f"{r['projected_table1_s'] / 60:.0f} min"),
+        (
+            "projected Table II at 10000 episodes (same cost per run-episode)",
+            f"{r['projected_table2_s_if_same_cost'] / 3600:.1f} h",
+        ),
     ]
 
 
@@ -176,6 +216,13 @@ TARGETS: dict[str, Target] = {
         _train_args,
         _train_run,
         _train_rows,
+    ),
+    "sweep": Target(
+        "an R-run sweep (c grid x seeds) against one run alone: sweep_ratio, projected walls",
+        "route/N4_M4",
+        _sweep_args,
+        _sweep_run,
+        _sweep_rows,
     ),
     "solver-scaling": Target(
         "approximate vs exact lower level by team size: solves/s and gap to exact",

@@ -201,10 +201,11 @@ class DDPG:
         B = w.shape[0]
         k_next, k_pol = jax.random.split(key)
 
-        def target_feats(s, k):
-            return self.codec.features(env, s, self.raw(ds.actor_target, s), k)
-
-        nf = jax.vmap(target_feats)(batch["next_state"], jax.random.split(k_next, B))
+        # observations state by state, then every actor once over the batch ([B, n, ...])
+        raw_next = self.actor.apply(ds.actor_target, jax.vmap(env.observe)(batch["next_state"]))
+        nf = jax.vmap(lambda s, r, k: self.codec.features(env, s, r, k))(
+            batch["next_state"], raw_next, jax.random.split(k_next, B)
+        )
         q_next = jax.vmap(lambda s, f: self.qs(ds.critic_target, s, f).min())(
             batch["next_state"], nf
         )
@@ -220,13 +221,15 @@ class DDPG:
         c_upd, c_opt = self.critic_tx.update(c_grad, ds.critic_opt, ds.critic)
         critic = optax.apply_updates(ds.critic, c_upd)
 
-        def actor_loss(ap):
-            def one(s, k):
-                raw = self.raw(ap, s)
-                q = self.q(critic, s, self.codec.features(env, s, raw, k))
-                return q, jnp.mean(raw**2)
+        obs = jax.vmap(env.observe)(batch["state"])  # [B, n, obs_dim]: no parameters in it
 
-            q, reg = jax.vmap(one)(batch["state"], jax.random.split(k_pol, B))
+        def actor_loss(ap):
+            raw = self.actor.apply(ap, obs)  # [B, n, raw_dim]
+
+            def one(s, r, k):
+                return self.q(critic, s, self.codec.features(env, s, r, k)), jnp.mean(r**2)
+
+            q, reg = jax.vmap(one)(batch["state"], raw, jax.random.split(k_pol, B))
             return (-jnp.sum(w * q) + self.cfg.preact_reg * jnp.sum(w * reg)) / norm
 
         period = self.update_period

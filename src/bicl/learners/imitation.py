@@ -68,7 +68,11 @@ class Imitation:
 
     def loss(self, params, states, x, y_star, valid) -> jax.Array:
         """Imitation loss on a batch of (state, x, y*) with validity weights."""
-        logits = jax.vmap(lambda s, a: self.logits(params, s, a))(states, x)  # [B, n, Y]
+        # env features state by state, then every robot's net once over the batch
+        inputs, mask = jax.vmap(lambda s, a: (self.inputs(s, a), self.env.guard_mask(s, a)))(
+            states, x
+        )
+        logits = masked_logits(self.net.apply(params, inputs), mask)  # [B, n, Y]
         logp = jax.nn.log_softmax(logits, axis=-1)
         logp_star = jnp.take_along_axis(logp, y_star[..., None], axis=-1)[..., 0]  # [B, n]
         if self.cfg.loss == "quadratic":

@@ -136,16 +136,32 @@ class QMIX:
     def update(self, qs: QMIXState, batch: dict, key: jax.Array, phase: int | None = None):
         """One TD step (double-Q targets) on a batch with keys ``state, option, reward,
         next_state, terminated, valid`` (and ``discount`` from an n-step buffer)."""
+        env = self.env
         w = batch["valid"].astype(jnp.float32)
         norm = jnp.maximum(w.sum(), 1.0)
-        next_a = jax.vmap(lambda s: self.greedy_options(qs, s))(batch["next_state"])
-        q_next = jax.vmap(lambda s, a: self.q_tot(qs.target, s, a))(batch["next_state"], next_a)
+
+        def inputs(states):  # env features state by state: [B, n, obs], [B, n, A], [B, state]
+            return jax.vmap(
+                lambda s: (env.observe(s), self.codec.mask(env, s), env.state_vector(s))
+            )(states)
+
+        def q_tot(params, feats, a):
+            obs, mask, sv = feats
+            # every robot's net once over the batch (networks.PerRobot)
+            u = masked_logits(self.agent.apply(params["agent"], obs), mask)  # [B, n, A]
+            chosen = jnp.take_along_axis(u, a[..., None], axis=-1)[..., 0]
+            return jax.vmap(lambda c, v: self.mixer.apply(params["mixer"], c, v))(chosen, sv)
+
+        now, nxt = inputs(batch["state"]), inputs(batch["next_state"])
+        u_next = masked_logits(self.agent.apply(qs.params["agent"], nxt[0]), nxt[1])
+        next_a = jnp.argmax(u_next, axis=-1).astype(jnp.int32)
+        q_next = q_tot(qs.target, nxt, next_a)
         not_term = 1.0 - batch["terminated"].astype(jnp.float32)
         gamma = discount(batch, self.gamma)
         target = jax.lax.stop_gradient(batch["reward"] + gamma * not_term * q_next)
 
         def loss_fn(p):
-            q = jax.vmap(lambda s, a: self.q_tot(p, s, a))(batch["state"], batch["option"])
+            q = q_tot(p, now, batch["option"])
             return jnp.sum(w * (q - target) ** 2) / norm
 
         loss, grads = jax.value_and_grad(loss_fn)(qs.params)

@@ -83,6 +83,10 @@ class OffPolicyLoop:
     def _learn_many(self, st, key):
         buffer, names, n = self.buffer, self.loss_names, self.updates_per_step
         period = self.update_period if n % self.update_period == 0 else 1
+        # the storage is read, never written, here: keep it out of the scan carry (and out of
+        # any select a vmapped cond makes of this function's result)
+        storage = st.buffer
+        lean = st.replace(buffer=None)
 
         def group(carry, keys):
             # `period` updates unrolled, each told its static phase (the learner may skip work
@@ -90,16 +94,18 @@ class OffPolicyLoop:
             st_u, acc = carry
             for phase in range(period):
                 k_s, k_l = jax.random.split(keys[phase])
-                batch = buffer.sample(st_u.buffer, k_s).experience
+                batch = buffer.sample(storage, k_s).experience
                 st_u, ls = self.learn(st_u, batch, k_l, phase if period > 1 else None)
                 acc = {name: acc[name] + ls[name] / n for name in names}
             return (st_u, acc), None
 
         keys = jax.random.split(key, n).reshape(n // period, period, -1)
-        (st, losses), _ = jax.lax.scan(group, (st, self._zeros()), keys)
-        return st, losses
+        (lean, losses), _ = jax.lax.scan(group, (lean, self._zeros()), keys)
+        return lean.replace(buffer=storage), losses
 
-    def body(self, carry) -> tuple:
+    def body(self, carry, active: jax.Array | None = None) -> tuple:
+        """One lock-step env step and its updates; with ``active`` (traced) the replay add is
+        masked by it (see :meth:`masked_body`)."""
         env, buffer, gamma = self.env, self.buffer, self.gamma
         st, s, over, t, ret, length, loss_sum, n_upd, k = carry
         k, k_act, k_learn = jax.random.split(k, 3)
@@ -122,11 +128,17 @@ class OffPolicyLoop:
             "ended": ended,
             **extra,
         }
-        st = st.replace(buffer=buffer.add(st.buffer, transition))
-        learned = buffer.can_sample(st.buffer)
-        st, losses = jax.lax.cond(
-            learned, self._learn_many, lambda st_, _: (st_, self._zeros()), st, k_learn
+        added = buffer.add(st.buffer, transition, active)
+        learned = buffer.can_sample(added)
+
+        def learn(lean, k_):  # the storage is an operand, never a result (see _learn_many)
+            st_l, ls = self._learn_many(lean.replace(buffer=added), k_)
+            return st_l.replace(buffer=None), ls
+
+        lean, losses = jax.lax.cond(
+            learned, learn, lambda s_, _: (s_, self._zeros()), st.replace(buffer=None), k_learn
         )
+        st = lean.replace(buffer=added)
         loss_sum = {name: loss_sum[name] + losses[name] for name in self.loss_names}
         s = jax.tree.map(
             lambda a, b: jnp.where(valid.reshape((-1,) + (1,) * (a.ndim - 1)), a, b),
@@ -145,6 +157,32 @@ class OffPolicyLoop:
         metrics.update(train_return=ret.mean(), episode_length=length.mean().astype(jnp.float32))
         return st, metrics
 
-    def __call__(self, state: Any, key: jax.Array) -> tuple[Any, dict]:
-        """Run one batch of ``n_envs`` episodes with per-step learning (a ``while_loop``)."""
-        return self.finish(jax.lax.while_loop(self.cond, self.body, self.init(state, key)))
+    def masked_body(self, carry) -> tuple:
+        """:meth:`body` for a run of a runs-vmapped block whose iteration may already be over:
+        then everything stays as it was (the replay storage by a masked add, the rest, all
+        small, by a select), so the run ends exactly where it would have ended alone."""
+        active = self.cond(carry)
+        new = self.body(carry, active)
+        storage = new[0].buffer
+        old = (carry[0].replace(buffer=None), *carry[1:])
+        new = (new[0].replace(buffer=None), *new[1:])
+        picked = jax.tree.map(lambda a, b: jnp.where(active, a, b), new, old)
+        return (picked[0].replace(buffer=storage), *picked[1:])
+
+    def __call__(
+        self, state: Any, key: jax.Array, axis_name: str | None = None
+    ) -> tuple[Any, dict]:
+        """Run one batch of ``n_envs`` episodes with per-step learning (a ``while_loop``).
+
+        ``axis_name``: the name of a vmapped runs axis this call is traced under. The loop
+        then runs until every run of the block is done (one predicate for the block, so XLA
+        keeps a plain loop instead of selecting over every run's whole state at every step),
+        and runs already done step through :meth:`masked_body` unchanged."""
+        carry = self.init(state, key)
+        if axis_name is None:
+            return self.finish(jax.lax.while_loop(self.cond, self.body, carry))
+
+        def cond(c):
+            return jax.lax.pmax(self.cond(c).astype(jnp.int32), axis_name) > 0
+
+        return self.finish(jax.lax.while_loop(cond, self.masked_body, carry))

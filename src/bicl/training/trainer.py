@@ -12,7 +12,10 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
+from jax.sharding import Mesh
+from jax.sharding import PartitionSpec as P
 
 from bicl.algos.base import Algorithm, HParams
 from bicl.evaluation import evaluate
@@ -48,15 +51,24 @@ def evaluate_run(algo: Algorithm, st: RunState, hp: HParams, key: jax.Array) -> 
     return {"rl_reward": rl_reward, "t_reward": t_reward, "r_gap": rl_reward - t_reward}
 
 
+#: name of the vmapped runs axis (loops with a data-dependent length keep one trip count per
+#: block across it, see ``OffPolicyLoop``)
+RUN_AXIS = "runs"
+
+
 def make_chunk(algo: Algorithm, iterations: int):
     """A jitted ``chunk(runs, hps) -> (runs, metrics)``: ``iterations`` training iterations of
-    every run followed by one evaluation; metrics are per run (leading axis R). Runs are vmapped
-    in blocks of ``algo.train.run_batch`` (:func:`run_block`), the blocks mapped in sequence."""
+    every run followed by one evaluation; metrics are per run (leading axis R).
 
-    def one(st: RunState, hp: HParams):
+    The runs are split over every local device (on CPU one device per core, set on ``import
+    bicl``), padded with copies of the last run to a multiple of the device count; on each
+    device they are vmapped in blocks of ``algo.train.run_batch`` (:func:`run_block`), blocks
+    mapped in sequence. The same program on every backend (``docs/performance.md``)."""
+
+    def one(st: RunState, hp: HParams, axis_name: str | None = None):
         def body(s, _):
             key, k_it = jax.random.split(s.key)
-            a, m = algo.iteration(s.algo, hp, k_it)
+            a, m = algo.iteration(s.algo, hp, k_it, axis_name)
             return RunState(algo=a, key=key), m
 
         st, ms = jax.lax.scan(body, st, None, length=iterations)
@@ -67,20 +79,63 @@ def make_chunk(algo: Algorithm, iterations: int):
         metrics["episode"] = st.algo.episode
         return st, metrics
 
+    def blocks(runs: RunState, hps: HParams):
+        """One device's runs: blocks of ``size`` vmapped runs, mapped in sequence."""
+        n = jax.tree.leaves(hps)[0].shape[0]
+        size = run_block(algo.train.run_batch, n)
+        if size == 1:  # one unbatched run after another
+            return jax.lax.map(lambda a: one(*a), (runs, hps))
+
+        def block(a):
+            return jax.vmap(lambda st, hp: one(st, hp, RUN_AXIS), axis_name=RUN_AXIS)(*a)
+
+        if size >= n:
+            return block((runs, hps))
+        return _in_blocks(block, (runs, hps), size)
+
     def chunk(runs: RunState, hps: HParams):
         n_runs = jax.tree.leaves(hps)[0].shape[0]
-        block = run_block(algo.train.run_batch, n_runs)
-        if block == 1:  # one unbatched run after another (also for a single run)
-            return jax.lax.map(lambda a: one(*a), (runs, hps))
-        if block >= n_runs:
-            return jax.vmap(one)(runs, hps)
-        return jax.lax.map(lambda a: one(*a), (runs, hps), batch_size=block)
+        devices = jax.local_devices()[: max(min(jax.local_device_count(), n_runs), 1)]
+        if len(devices) == 1:
+            return blocks(runs, hps)
+        # split the runs over the devices (padded with copies of the last run)
+        padded = _pad_to((runs, hps), -(-n_runs // len(devices)) * len(devices))
+        mesh = Mesh(np.asarray(devices), ("d",))
+        spread = jax.shard_map(
+            blocks, mesh=mesh, in_specs=P("d"), out_specs=P("d"), check_vma=False
+        )
+        return jax.tree.map(lambda a: a[:n_runs], spread(*padded))
 
     return jax.jit(chunk)
 
 
+def _pad_to(tree, total: int):
+    """Leaves padded on axis 0 to ``total`` with copies of their last entry."""
+
+    def pad(a):
+        extra = total - a.shape[0]
+        return a if extra == 0 else jnp.concatenate([a, jnp.repeat(a[-1:], extra, 0)])
+
+    return jax.tree.map(pad, tree)
+
+
+def _in_blocks(fn, tree, size: int):
+    """``fn`` on consecutive blocks of ``size`` entries of axis 0 (the last one padded), in
+    sequence (``lax.map``), outputs concatenated back to the inputs' length."""
+    n = jax.tree.leaves(tree)[0].shape[0]
+    n_blocks = -(-n // size)
+    stacked = jax.tree.map(
+        lambda a: a.reshape(n_blocks, size, *a.shape[1:]), _pad_to(tree, n_blocks * size)
+    )
+    out = jax.lax.map(fn, stacked)
+    return jax.tree.map(lambda a: a.reshape(n_blocks * size, *a.shape[2:])[:n], out)
+
+
 def run_block(run_batch: int, n_runs: int) -> int:
-    """How many runs one vmapped block holds (see ``TrainConfig.run_batch``)."""
+    """How many of one device's runs a vmapped block holds (``TrainConfig.run_batch``): ``-1``
+    all of them; ``k > 0`` blocks of ``k``; ``0`` (auto) one at a time on CPU, all elsewhere
+    (on XLA CPU a vmapped block of runs costs more than the same runs one after another,
+    ``docs/performance.md``)."""
     if run_batch == 0:
         run_batch = 1 if jax.default_backend() == "cpu" else -1
     return n_runs if run_batch < 0 else min(run_batch, n_runs)
