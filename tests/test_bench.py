@@ -178,3 +178,28 @@ def test_train_bench_drivers_do_the_same_work():
     assert int(a.episode) == int(b.episode) == 16
     for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
         np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-4, atol=1e-5)
+
+
+def test_program_flops_is_the_closed_form_of_a_matmul_and_counts_a_loop_body_once():
+    """What ``fraction_of_peak`` rests on: cost analysis of a straight-line matmul is 2 m k n,
+    and of a scan of 4 such matmuls only one (why the bench counts straight-line programs)."""
+    import jax.numpy as jnp
+
+    from bicl.bench.train import program_flops
+
+    a, w = jnp.ones((128, 64)), jnp.ones((64, 32))
+    assert program_flops(lambda x, y: x @ y, a, w) == 2 * 128 * 64 * 32
+
+    def looped(x, y):
+        return jax.lax.scan(lambda c, _: (c, c @ y), x, None, length=4)[1]
+
+    # one matmul plus the loop counter's few scalar ops, not four matmuls
+    assert 2 * 128 * 64 * 32 <= program_flops(looped, a, w) < 2 * 128 * 64 * 32 + 64
+
+
+def test_bench_sweep_refuses_bad_input(capsys):
+    from bicl.cli import main
+
+    assert main(["bench", "sweep", "--episodes", "150"]) == 2
+    assert "multiple of 200" in capsys.readouterr().err
+    assert main(["bench", "sweep", "--c", "-1"]) == 2

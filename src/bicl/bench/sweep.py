@@ -8,35 +8,16 @@ settings; compile time is reported apart and left out of the ratio.
 
 from __future__ import annotations
 
-import time
-
 import jax
 
-from bicl.algos.base import HParams, TrainConfig
-from bicl.algos.bicl import BiCL
+from bicl.algos.base import HParams
+from bicl.bench.train import timed_training
 from bicl.envs.protocol import Environment
-from bicl.training.trainer import init_runs, make_chunk, stack_hparams
 
 #: the paper's grids: Table I = 4 route presets x 5 c x 3 seeds x 6000 episodes (one sweep per
 #: preset); Table II = 8 graph configurations x 15 graphs x 3 methods x 3 seeds x 10000 episodes
 TABLE1 = {"sweeps": 4, "runs": 15, "episodes": 6000}
 TABLE2 = {"sweeps": 8 * 15 * 3, "runs": 3, "episodes": 10000}
-
-
-def _timed(env: Environment, hps: list[HParams], episodes: int, eval_every: int, seed: int):
-    algo = BiCL(env, TrainConfig(episodes=episodes, eval_every=eval_every))
-    stacked = stack_hparams(hps)
-    keys = jax.random.split(jax.random.PRNGKey(seed), len(hps))
-    runs = init_runs(algo, keys, stacked)
-    t0 = time.perf_counter()
-    chunk = make_chunk(algo, eval_every // algo.train.n_envs)
-    compiled = chunk.lower(runs, stacked).compile()
-    compile_s = time.perf_counter() - t0
-    t1 = time.perf_counter()
-    for _ in range(episodes // eval_every):
-        runs, metrics = compiled(runs, stacked)
-    jax.block_until_ready(metrics)
-    return compile_s, time.perf_counter() - t1, metrics
 
 
 def bench_sweep(
@@ -51,8 +32,10 @@ def bench_sweep(
     ``episodes`` each; project Table I's and Table II's walls from the per-episode costs."""
     grid = [HParams(c=c) for c in cs for _ in range(seeds)]
     one_c = cs[-2] if len(cs) > 1 else cs[0]
-    one_compile, one_s, _ = _timed(env, [HParams(c=one_c)], episodes, eval_every, seed)
-    sweep_compile, sweep_s, metrics = _timed(env, grid, episodes, eval_every, seed)
+    _, _, one_compile, one_s, _ = timed_training(
+        env, [HParams(c=one_c)], episodes, eval_every, seed
+    )
+    _, _, sweep_compile, sweep_s, metrics = timed_training(env, grid, episodes, eval_every, seed)
     ratio = sweep_s / one_s
     per_run_episode = sweep_s / (len(grid) * episodes)  # seconds per run-episode in a sweep
 

@@ -31,21 +31,9 @@ def bench_train(
     then, from its final state, ``reference_episodes`` of the Python-driven loop and the same
     episodes (same keys) as one compiled program per iteration; ``ratio`` compares the last
     two, which do identical work."""
-    train = TrainConfig(episodes=episodes, eval_every=eval_every)
-    algo = BiCL(env, train)
     hp = HParams(c=c)
-    hps = stack_hparams([hp])
-    runs = init_runs(algo, jax.random.split(jax.random.PRNGKey(seed), 1), hps)
-
-    t0 = time.perf_counter()
-    chunk = make_chunk(algo, eval_every // train.n_envs)
-    compiled = chunk.lower(runs, hps).compile()
-    compile_s = time.perf_counter() - t0
-    t1 = time.perf_counter()
-    for _ in range(episodes // eval_every):
-        runs, metrics = compiled(runs, hps)
-    jax.block_until_ready(metrics)
-    run_s = time.perf_counter() - t1
+    algo, runs, compile_s, run_s, metrics = timed_training(env, [hp], episodes, eval_every, seed)
+    train = algo.train
     done = int(metrics["episode"][0])
 
     loop = algo._loop(hp)
@@ -133,6 +121,26 @@ def matmul_rate(size: int = 1024, reps: int = 10) -> float:
         jax.block_until_ready(f(a))
         times.append(time.perf_counter() - t)
     return 2.0 * size**3 / float(np.median(times))
+
+
+def timed_training(
+    env: Environment, hps: list[HParams], episodes: int, eval_every: int, seed: int = 0
+):
+    """Bi-CL with default settings on ``env``, one run per entry of ``hps``, trained for
+    ``episodes`` by the trainer's chunk program: ``(algo, runs, compile_s, train_s, metrics)``
+    with the compile time apart from the training time."""
+    algo = BiCL(env, TrainConfig(episodes=episodes, eval_every=eval_every))
+    stacked = stack_hparams(hps)
+    runs = init_runs(algo, jax.random.split(jax.random.PRNGKey(seed), len(hps)), stacked)
+    t0 = time.perf_counter()
+    chunk = make_chunk(algo, eval_every // algo.train.n_envs)
+    compiled = chunk.lower(runs, stacked).compile()
+    compile_s = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    for _ in range(episodes // eval_every):
+        runs, metrics = compiled(runs, stacked)
+    jax.block_until_ready(metrics)
+    return algo, runs, compile_s, time.perf_counter() - t1, metrics
 
 
 def drive_per_step(loop: OffPolicyLoop, state, key, iterations: int):
