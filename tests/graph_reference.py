@@ -1,4 +1,4 @@
-"""Independent plain-Python reference of the graph task (SPEC §2b), shared by the tests.
+"""Independent plain-Python reference of the graph task (`docs/graph.md`), shared by the tests.
 
 Loops over lists and dicts built from the JSON description only: no JAX, no environment arrays.
 """
@@ -13,7 +13,7 @@ from bicl.envs.graph import GRAPH_DEFAULTS
 
 
 class RefGraph:
-    """The task of SPEC §2b written as loops over lists and dicts."""
+    """The task of `docs/graph.md` written as loops over lists and dicts."""
 
     def __init__(self, spec: dict, **over):
         cfg = {**GRAPH_DEFAULTS, **{k: v for k, v in spec.items() if k != "meta"}, **over}

@@ -1,4 +1,4 @@
-"""Independent plain-loop reference of the route utility (SPEC §2a), shared by the tests."""
+"""Independent plain-loop reference of the route utility (`docs/environments.md`), for tests."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Route task (SPEC §2a): dynamics, utility vs a plain loop, guards, presets, validation."""
+"""Route task (`docs/environments.md`): dynamics, utility vs a plain loop, guards, validation."""
 
 from __future__ import annotations
 

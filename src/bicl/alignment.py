@@ -1,4 +1,4 @@
-"""Alignment penalty and its schedule (paper eq. (7)-(8), SPEC §1)."""
+"""Alignment penalty and its schedule (paper eq. (7)-(8), `docs/glossary.md`)."""
 
 from __future__ import annotations
 

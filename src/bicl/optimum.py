@@ -1,4 +1,4 @@
-"""Exact centralised optimum of a task instance (SPEC §6): the best team return any policy can get.
+"""Exact centralised optimum of a task instance (`docs/optimum.md`): the best team return.
 
 ``exact_optimum(env)`` runs finite-horizon backward induction over the *joint* state space from
 the reset state, with the exact lower level (``solve_guards``, ``c = 0``) inside every step:

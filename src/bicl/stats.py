@@ -1,4 +1,4 @@
-"""Statistics for reporting: bootstrap CIs, IQM, convergence episode (SPEC §5)."""
+"""Statistics for reporting: bootstrap CIs, IQM, convergence episode (`docs/training.md`)."""
 
 from __future__ import annotations
 

@@ -34,7 +34,7 @@ from bicl.errors import BiclError
 
 
 class NumpyRouteEnv(gym.Env):
-    """Reference route task (SPEC §2a) in plain Python, one environment, loops over robots/zones.
+    """Reference route task (`docs/environments.md`) in plain Python: one env, loops over robots.
 
     Same semantics as :class:`bicl.envs.route.RouteEnv`: risk at the position before the move,
     arrived robots stay, accrue nothing and guard at speed 0, ``delta`` while anyone is on the

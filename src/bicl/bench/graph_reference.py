@@ -1,4 +1,4 @@
-"""The graph task (SPEC §2b) as a plain Python/NumPy Gymnasium environment, for ``bicl bench env``.
+"""The graph task (`docs/graph.md`) as a plain Python/NumPy Gymnasium env, for ``bicl bench``.
 
 Written the way a Gymnasium user would write it: one environment object built from the graph's
 JSON description (:func:`bicl.envs.graph.graph_to_dict`: lists of edges, costs and guardable

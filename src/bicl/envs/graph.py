@@ -1,4 +1,4 @@
-"""Graph traversal (paper §V-B, SPEC §2b): discrete move (next node), discrete guard (edge).
+"""Graph traversal (paper §V-B, `docs/graph.md`): discrete move (next node), discrete guard (edge).
 
 ``n`` robots start at ``start`` and must reach ``goal`` on an undirected graph with ``V`` nodes and
 ``E`` edges; edge ``e = {u, v}`` costs ``edge_cost[e] > 0``. Each step robot ``i`` picks

@@ -1,4 +1,4 @@
-"""Random graphs for the graph task and the frozen test sets (SPEC §2b, paper §V-B).
+"""Random graphs for the graph task and the frozen test sets (`docs/graph.md`, paper §V-B).
 
 A graph with ``V`` nodes is drawn as follows, deterministically from one integer seed:
 

@@ -1,4 +1,4 @@
-"""Route traversal (paper §V-A, SPEC §2a): continuous move (velocity), discrete guard (adversary).
+"""Route traversal (paper §V-A, `docs/environments.md`): velocity moves, adversary guards.
 
 Robots travel a 1-D route ``[0, length]``. Adversary ``j`` has an impact zone
 ``[start_j, end_j]`` with a triangular risk profile peaking at ``peak_pos_j`` with value

@@ -1,5 +1,5 @@
-"""Declarative definitions of the paper's experiments (SPEC §7): which trainings each table and
-figure needs, with which settings, and which files its report writes.
+"""Declarative definitions of the paper's experiments (`docs/reproduce.md`): which trainings
+each table and figure needs, with which settings, and which files its report writes.
 
 A **target** (``table1``, ``fig-alignment``, ``fig-route-baselines``, ``table2``) is a list of
 **cells**; one cell is one :func:`bicl.training.runner.train` call, i.e. one vmapped, compiled
@@ -9,7 +9,8 @@ program over ``seeds x c`` runs of one algorithm on one environment. Cells are b
 Budgets. The paper gives no episode count. Its penalty schedule (``penalty_rate = 2e-3``,
 ``h = 3000``) reaches ``c_k = 0.9975 c`` at episode 6000, and the trainer's default budget is 6000,
 so the route targets use **6000** episodes. Table II reports convergence episodes of up to
-6.44e3 (QMIX), and our convergence episode (SPEC §5) needs 10 evaluation points after it, so the
+6.44e3 (QMIX), and our convergence episode (`docs/training.md`) needs 10 evaluation points
+after it, so the
 graph target uses **10000** episodes (convergence detectable up to episode 8000 at one evaluation
 every 200). ``--episodes`` overrides both, and then scales the schedule with the budget (see
 :meth:`Settings.train_config`): a 2000-episode Table I has its midpoint at episode 1000.

@@ -1,12 +1,13 @@
 """Aggregation of a reproduction: per-cell CSV/JSON, the paper's tables (Markdown and LaTeX),
 the figures, a marl-eval export, and ``REPORT.md`` with our numbers beside the paper's and a
-verdict on every claim of SPEC §7, computed from the cells (never written by hand).
+verdict on every claim of `docs/reproduce.md`, computed from the cells (never written by hand).
 
 Conventions (also in ``docs/reproduce.md``):
 
 * a cell's numbers are taken at its **last evaluation point**; means and **95% percentile
   bootstrap CIs over seeds** (:func:`bicl.stats.bootstrap_ci`), with every seed's value listed;
-* the **convergence episode** (SPEC §5, :func:`bicl.stats.convergence_episode`) is read from the
+* the **convergence episode** (`docs/training.md`, :func:`bicl.stats.convergence_episode`) is
+  read from the
   seed-mean RL-Reward curve, as the paper does for Bi-CL ("the RL-Reward curve can represent the
   convergence"); for the baselines RL-Reward *is* their decentralised return. The T-Reward
   version is in ``t_convergence_episode``;
@@ -810,7 +811,7 @@ def plot_route_baselines(datas: Sequence[CellData], path: Path) -> Path | None:
 
 
 # ---------------------------------------------------------------------------------------------
-# claims (SPEC §7): verdicts computed from the rows
+# claims (`docs/reproduce.md`): verdicts computed from the rows
 
 
 @dataclasses.dataclass
@@ -852,7 +853,7 @@ def _conv(v: int | None) -> float:
 
 
 def claims_table1(rows: Sequence[dict]) -> list[Claim]:
-    """Table I claims of SPEC §7, each checked per route preset."""
+    """Table I claims of `docs/reproduce.md`, each checked per route preset."""
     per_env = {}
     for preset in ROUTE_PRESETS:
         by_c = {r["c"]: r for r in _by(rows, preset=preset, target="table1")}
@@ -969,7 +970,7 @@ def claims_alignment(rows: Sequence[dict]) -> list[Claim]:
 
 
 def claims_route_baselines(rows: Sequence[dict]) -> list[Claim]:
-    """Route comparison claims of SPEC §7 (Bi-CL c = 10 vs MADDPG and QMIX, per preset)."""
+    """Route comparison claims (`docs/reproduce.md`): Bi-CL c = 10 vs MADDPG, QMIX, per preset."""
     comparable, faster, higher = [], [], []
     ev_c, ev_f, ev_h = [], [], []
     mine = _by(rows, target="fig-route-baselines")
@@ -1303,7 +1304,7 @@ def report_markdown(
                 + [""]
             )
     lines += [
-        "## Claims (SPEC §7 and the paper's text)",
+        "## Claims (`docs/reproduce.md` and the paper's text)",
         "",
         "| target | claim | verdict | evidence |",
         "|---|---|---|---|",

@@ -1,7 +1,8 @@
 """Final numbers of a training run: ``summary.json``, ``report.md`` and the rich table.
 
 Numbers are taken at the last evaluation point. Means and 95% bootstrap CIs are over seeds (per
-``c``); the convergence episode (SPEC §5) is read from the seed-mean RL-Reward curve of each
+``c``); the convergence episode (`docs/training.md`) is read from the seed-mean RL-Reward curve
+of each
 ``c``. With one ``c`` the top-level fields are that ``c``'s; with several they pool every run and
 ``per_c`` holds the per-``c`` entries (the meaningful ones).
 """
