@@ -43,6 +43,15 @@ def make_replay(
     return NStepReplay(capacity, min_size, batch_size, n_envs, n_step, gamma)
 
 
+def _keep_index(new, old, active: jax.Array):
+    """``new`` flashbax state with the write position of ``old`` unless ``active``: the second
+    half of a masked add (the first writes back the rows it would overwrite)."""
+    return new.replace(
+        current_index=jnp.where(active, new.current_index, old.current_index),
+        is_full=jnp.where(active, new.is_full, old.is_full),
+    )
+
+
 class ItemReplay:
     """A FIFO buffer of single transitions (a flashbax item buffer) whose ``add`` can be masked.
 
@@ -73,11 +82,7 @@ class ItemReplay:
             lambda e: e[0, slots] if self.add_batch else e[0, slots[0]], state.experience
         )
         kept = jax.tree.map(lambda new, o: jnp.where(active, new, o), batch, old)
-        new = self._buf.add(state, kept)
-        return new.replace(
-            current_index=jnp.where(active, new.current_index, state.current_index),
-            is_full=jnp.where(active, new.is_full, state.is_full),
-        )
+        return _keep_index(self._buf.add(state, kept), state, active)
 
     def can_sample(self, state) -> jax.Array:
         return self._buf.can_sample(state)
@@ -163,12 +168,7 @@ class NStepReplay:
             old = jax.tree.map(lambda e: e[:, slot], state.experience)
             batch = jax.tree.map(lambda new, o: jnp.where(active, new, o), batch, old)
         new = self._buf.add(state, jax.tree.map(lambda x: x[:, None], batch))
-        if active is None:
-            return new
-        return new.replace(
-            current_index=jnp.where(active, new.current_index, state.current_index),
-            is_full=jnp.where(active, new.is_full, state.is_full),
-        )
+        return new if active is None else _keep_index(new, state, active)
 
     def can_sample(self, state) -> jax.Array:
         return self._buf.can_sample(state)

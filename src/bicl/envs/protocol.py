@@ -201,7 +201,7 @@ class Environment(struct.PyTreeNode, abc.ABC):
         return self
 
     def plot_execution(self, rollout: Any, path: Any, title: str) -> str | None:
-        """Draw one decentralised episode (an ``evaluation.Trajectory``) to the image ``path``
+        """Draw one decentralised episode (an ``evaluation.Rollout``) to the image ``path``
         and return the report's heading for it, or None (the default): no drawing."""
         return None
 

@@ -392,7 +392,6 @@ def plan_config(plan: Plan) -> dict:
     """The ``config.json`` content of a plan (fully resolved)."""
     from bicl.training.rundir import RUN_FORMAT, to_jsonable
 
-
     return to_jsonable(
         {
             "format": RUN_FORMAT,
