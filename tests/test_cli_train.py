@@ -4,12 +4,20 @@ a tiny end-to-end train -> eval -> resume; exit codes of divergence (3) and Ctrl
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 
 import numpy as np
 import pytest
-from test_runner import CONFIG, ENV, _patched_chunk, compile_cache  # noqa: F401 (fixture)
+from test_runner import (  # noqa: F401 (compile_cache: a fixture)
+    BASELINE_CONFIG,
+    BASELINES,
+    CONFIG,
+    ENV,
+    _patched_chunk,
+    compile_cache,
+)
 
 from bicl.cli import main
 from bicl.training import runner
@@ -54,6 +62,9 @@ def _one_error_line(capsys) -> str:
         (["--config", "n_envs"], "--config expects key=value"),
         (["--config", "warp=9"], "unknown --config key"),
         (["--seeds", "0"], "seeds must be >= 1"),
+        # a baseline has no c, not even the c = 0 the API still reads as none
+        (["--algo", "maddpg", "--c", "5"], "maddpg takes no c (--c)"),
+        (["--algo", "qmix", "--c", "0"], "qmix takes no c (--c)"),
     ],
 )
 def test_bad_input_exit_2_one_line_nothing_written(tmp_path, capsys, argv, message):
@@ -159,3 +170,29 @@ def test_divergence_exits_3_and_ctrl_c_exits_130(tmp_path, capsys, monkeypatch):
         f"continue with: bicl train --resume {out}"
     ]
     assert json.loads((out / "checkpoints" / "latest.json").read_text())["episode"] == 0
+
+
+def test_baseline_trains_and_evaluates_without_c(tmp_path, capsys):
+    """``bicl train --algo maddpg`` needs no --c; its summary, table and eval have no c."""
+    env, overrides, algo_config = BASELINES["maddpg"]
+    settings = [
+        a for k, v in {**BASELINE_CONFIG, **algo_config}.items()
+        for a in ("--config", f"{k}={json.dumps(v)}")
+    ]  # fmt: skip
+    out = tmp_path / "run"
+    argv = ["train", "--env", env, "--algo", "maddpg", "--seeds", "1", "--episodes", "4"]
+    sets = [a for k, v in overrides.items() for a in ("--set", f"{k}={v}")]
+    assert main([*argv, *sets, *settings, "--out", str(out), "--no-progress"]) == 0
+    header = next(line for line in capsys.readouterr().out.splitlines() if "seeds" in line)
+    assert "T-Reward" in header and not re.search(r"\bc\b", header)
+    summary = json.loads((out / "summary.json").read_text())
+    assert "c" not in summary and "per_c" not in summary
+    assert [(r["run"], r["seed_index"], "c" in r) for r in summary["runs"]] == [(0, 0, False)]
+    assert main(["eval", str(out), "--episodes", "2", "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert "per_c" not in res and all("c" not in r for r in res["runs"])
+    assert res["t_reward_ci95"][0] <= res["t_reward_mean"] <= res["t_reward_ci95"][1]
+    assert main(["eval", str(out), "--episodes", "2"]) == 0
+    shown = capsys.readouterr().out.splitlines()
+    header = next(line for line in shown if "seed index" in line)
+    assert not re.search(r"\bc\b", header) and any("mean" in line for line in shown)

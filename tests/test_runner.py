@@ -126,6 +126,47 @@ def test_baseline_resume_bit_identical(algo, tmp_path):
     assert _rows_without_wall(rows) == _rows_without_wall(
         read_metrics_jsonl(full.out / "metrics.jsonl")
     )
+    # a baseline's runs are its seeds: no c in the run list, the summary or the metrics
+    cfg = json.loads((full.out / "config.json").read_text())
+    assert "c" not in cfg and cfg["runs"] == [
+        {"run": 0, "seed_index": 0, "hparams": {"penalty_rate": 2e-3, "h": 3000.0}}
+    ]
+    assert "c" not in full.summary and "per_c" not in full.summary
+    assert [set(r) & {"run", "seed_index", "c"} for r in full.summary["runs"]] == [
+        {"run", "seed_index"}
+    ]
+    assert all("c" not in r for r in rows)
+    assert "c" not in (full.out / "metrics.csv").read_text().splitlines()[0].split(",")
+    assert [p.name for p in (full.out / "tb").iterdir()] == ["run00_seed0"]
+    assert "| seeds | T-Reward |" in (full.out / "report.md").read_text()
+    # the dummy c = 0 of older callers (bicl reproduce) still reads as no c: the same training
+    legacy = runner.train(env, algo, out=tmp_path / "legacy", episodes=8, c=[0.0], **kw)
+    assert legacy.params_sha256 == full.params_sha256
+    assert legacy.summary["runs"] == full.summary["runs"]
+
+
+def test_run_identity_per_algorithm():
+    """Bi-CL runs are (c, seed) pairs, c-major, the same seed keys for every c; a baseline's
+    runs are its seeds and it refuses a c (except the dummy 0 of older callers)."""
+    bicl_plan = runner.resolve(ENV, seeds=2, episodes=16, config=KW["config"], c=[0.0, 5.0])
+    assert bicl_plan.run_info == [
+        {"run": 0, "seed_index": 0, "c": 0.0},
+        {"run": 1, "seed_index": 1, "c": 0.0},
+        {"run": 2, "seed_index": 0, "c": 5.0},
+        {"run": 3, "seed_index": 1, "c": 5.0},
+    ]
+    keys = np.asarray(bicl_plan.keys())
+    assert keys.shape == (4, 2) and (keys[:2] == keys[2:]).all()
+    assert runner.resolve(ENV, episodes=16, config=KW["config"]).c_values == runner.DEFAULT_C
+    for c in (None, 0.0, [0.0]):
+        plan = runner.resolve(ENV, "maddpg", c=c, seeds=2, episodes=16, config=KW["config"])
+        assert plan.c_values == ()
+        assert plan.run_info == [{"run": 0, "seed_index": 0}, {"run": 1, "seed_index": 1}]
+        assert np.asarray(plan.keys()).shape == (2, 2)
+    for c in (5.0, [0.0, 1.0]):
+        with pytest.raises(BiclError, match="maddpg takes no c") as info:
+            runner.resolve(ENV, "maddpg", c=c, episodes=16, config=KW["config"])
+        assert "\n" not in str(info.value)
 
 
 def test_resume_of_finished_run_rewrites_outputs_only(full, tmp_path):
@@ -358,6 +399,33 @@ def test_progress_log_lines_when_not_a_terminal(full, tmp_path, capsys):
     assert "[bicl] episode 0/16" in err and "[bicl] episode 16/16" in err
 
 
+def test_progress_modes_and_eta(capsys):
+    """The one progress class of bicl train and bicl reproduce: off prints nothing; without a
+    terminal, log lines stand in for the bar; the ETA is measured from the second update on
+    (the first interval includes compilation)."""
+    from bicl import progress
+
+    off = progress.Progress(False, 10, label="x", unit="episodes")
+    off.update(5, "s")
+    off.log("hidden")
+    off.message("hidden")
+    off.close()
+    assert off.mode == "off" and capsys.readouterr().err == ""
+
+    clock = iter([0.0, 100.0, 102.0])
+    bar = progress.Progress(True, 10, label="x", unit="episodes", clock=lambda: next(clock))
+    assert bar.mode == "log"  # pytest's stderr is not a terminal
+    bar.update(0)  # compilation: 100 s
+    assert bar.eta_s() is None
+    bar.update(2)
+    bar.update(4)  # 2 s per 2 episodes since the second update: 6 episodes left
+    assert bar.eta_s() == pytest.approx(6.0)
+    bar.log("a log line")
+    bar.message("a message")
+    bar.close()
+    assert capsys.readouterr().err.splitlines() == ["a log line", "a message"]
+
+
 # ---------------------------------------------------------------------------------------------
 # validation happens before anything is written
 
@@ -387,6 +455,7 @@ def test_progress_log_lines_when_not_a_terminal(full, tmp_path, capsys):
         (dict(config={"imitation.loss": "hinge"}), "invalid bicl configuration"),
         (dict(config={"reference": "yes"}), "true or false"),
         (dict(config={"checkpoint_every": 0}), "checkpoint_every must be >= 1"),
+        (dict(algo="maddpg"), "maddpg takes no c"),  # KW's c = 10
     ],
 )
 def test_bad_input_writes_nothing(tmp_path, kwargs, message):

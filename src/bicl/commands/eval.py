@@ -8,6 +8,11 @@ from __future__ import annotations
 
 import json
 
+from rich.table import Table
+
+from bicl.commands.common import console
+from bicl.training.runner import evaluate_run_dir
+
 
 def add_parser(subparsers) -> None:
     """Register ``bicl eval``."""
@@ -23,34 +28,26 @@ def add_parser(subparsers) -> None:
 
 def run(args) -> int:
     """Run ``bicl eval``; see the module docstring."""
-    from bicl.training.runner import evaluate_run_dir
-
     res = evaluate_run_dir(args.dir, episodes=args.episodes, seed=args.seed)
     if args.json:
         print(json.dumps(res, indent=2))
         return 0
-    from rich.table import Table
-
-    from bicl.commands.common import console
-
+    with_c = "per_c" in res  # a baseline's runs have no c
     table = Table(
         title=f"T-Reward of {res['out']} ({res['env']}, episode {res['episode']}, "
         f"{res['eval_episodes']} decentralised executions per run)",
         title_justify="left",
     )
-    for col in ("run", "seed index", "c", "T-Reward"):
+    for col in ("run", "seed index", *(["c"] if with_c else []), "T-Reward"):
         table.add_column(col, justify="right")
     for r in res["runs"]:
-        table.add_row(str(r["run"]), str(r["seed_index"]), f"{r['c']:g}", f"{r['t_reward']:.2f}")
-    for e in res["per_c"]:
+        c = [f"{r['c']:g}"] if with_c else []
+        table.add_row(str(r["run"]), str(r["seed_index"]), *c, f"{r['t_reward']:.2f}")
+    for e in res.get("per_c", [res]):
         lo, hi = e["t_reward_ci95"]
+        c = [f"{e['c']:g}"] if with_c else []
         table.add_row(
-            "mean",
-            "",
-            f"{e['c']:g}",
-            f"{e['t_reward_mean']:.2f} [{lo:.2f}, {hi:.2f}]",
-            style="bold",
+            "mean", "", *c, f"{e['t_reward_mean']:.2f} [{lo:.2f}, {hi:.2f}]", style="bold"
         )
-    con = console()
-    con.print(table)
+    console().print(table)
     return 0

@@ -3,6 +3,7 @@
     bicl train --env route/N3_M3 --c 10 --seeds 3 --episodes 6000 --out runs/n3
     bicl train --env route/N4_M4 --c 0 1 5 10 50 --seeds 3 --out runs/table1 \\
         --set v_max=2 --config eval_every=400 --config ddpg.actor_lr=5e-4
+    bicl train --env graph/dense_3_10/0 --algo qmix --seeds 3 --out runs/qmix   # no --c
     bicl train --resume runs/n3 [--episodes 8000]
 
 Exit codes: 0 done; 2 bad input (one line, nothing written); 3 training diverged (NaN/inf; the
@@ -16,8 +17,11 @@ import re
 import sys
 from typing import Any
 
-from bicl.commands.common import add_set_argument, parse_overrides
+from bicl.commands.common import add_set_argument, console, parse_overrides
 from bicl.errors import BiclError
+from bicl.training.config import c_grid
+from bicl.training.report import rich_table
+from bicl.training.runner import TrainingDiverged, TrainingInterrupted, resume, train
 
 _DOTTED = re.compile(r"^[A-Za-z_]\w*(\.[A-Za-z_]\w*)*$")
 
@@ -47,7 +51,8 @@ def add_parser(subparsers) -> None:
     p = subparsers.add_parser(
         "train",
         help="train Bi-CL into a run directory (or --resume one)",
-        description="Train every (seed, c) run in one vmapped program; writes config, metrics "
+        description="Train every run (Bi-CL: each (seed, c) pair; a baseline: each seed) in one "
+        "vmapped program; writes config, metrics "
         "(CSV, JSONL, TensorBoard), checkpoints, plots, summary.json and report.md to --out.",
     )
     p.add_argument("--env", help="environment name, e.g. route/N3_M3 or graph/sparse_3_10/0")
@@ -58,7 +63,8 @@ def add_parser(subparsers) -> None:
         nargs="+",
         default=None,
         metavar="C",
-        help="alignment penalty scale; several values make a grid (default 10)",
+        help="Bi-CL's alignment penalty scale; several values make a grid (default 10); "
+        "baselines take none",
     )
     p.add_argument("--seeds", type=int, default=None, help="seeds per c (default 3)")
     p.add_argument("--seed", type=int, default=None, help="base PRNG seed (default 0)")
@@ -88,9 +94,6 @@ def add_parser(subparsers) -> None:
 
 
 def _print_outcome(results) -> None:
-    from bicl.commands.common import console
-    from bicl.training.report import rich_table
-
     con = console()
     con.print(rich_table(results.summary))
     out = results.out
@@ -106,8 +109,6 @@ def _print_outcome(results) -> None:
 
 def run(args) -> int:
     """Run ``bicl train``; see the module docstring."""
-    from bicl.training.runner import TrainingDiverged, TrainingInterrupted, resume, train
-
     progress = not args.no_progress
     try:
         if args.resume is not None:
@@ -137,11 +138,14 @@ def run(args) -> int:
                 raise BiclError("--env is required (or --resume DIR)")
             if not args.out:
                 raise BiclError("--out is required")
+            algo = args.algo or "bicl"
+            # strict here: the API still reads a baseline's c = 0 as "no c" (older callers)
+            c_grid(algo, args.c, zero_means_none=False)
             results = train(
                 args.env,
-                args.algo or "bicl",
+                algo,
                 out=args.out,
-                c=args.c if args.c is not None else 10.0,
+                c=args.c,
                 seeds=args.seeds if args.seeds is not None else 3,
                 seed=args.seed if args.seed is not None else 0,
                 episodes=args.episodes if args.episodes is not None else 6000,

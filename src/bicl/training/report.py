@@ -1,10 +1,10 @@
 """Final numbers of a training run: ``summary.json``, ``report.md`` and the rich table.
 
 Numbers are taken at the last evaluation point. Means and 95% bootstrap CIs are over seeds (per
-``c``); the convergence episode (`docs/training.md`) is read from the seed-mean RL-Reward curve
-of each
-``c``. With one ``c`` the top-level fields are that ``c``'s; with several they pool every run and
-``per_c`` holds the per-``c`` entries (the meaningful ones).
+``c`` for Bi-CL); the convergence episode (`docs/training.md`) is read from the seed-mean
+RL-Reward curve of each ``c``. With one ``c`` the top-level fields are that ``c``'s; with several
+they pool every run and ``per_c`` holds the per-``c`` entries (the meaningful ones). A baseline's
+runs have no ``c``: its summary has neither ``c`` nor ``per_c``, the top level is over its seeds.
 """
 
 from __future__ import annotations
@@ -14,15 +14,18 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import jax
 import numpy as np
+from rich.table import Table
 
+from bicl.optimum import optimality_gap
 from bicl.stats import bootstrap_ci, convergence_episode, iqm
+from bicl.training.config import run_groups
+from bicl.training.rundir import atomic_write_text
 
 
 def params_sha256(params: Any) -> str:
     """sha256 over the raw bytes of every leaf of ``params`` in tree order (C-contiguous)."""
-    import jax
-
     digest = hashlib.sha256()
     for leaf in jax.tree.leaves(params):
         digest.update(np.ascontiguousarray(np.asarray(leaf)).tobytes())
@@ -40,8 +43,6 @@ def curves(history: Sequence[dict], name: str) -> np.ndarray:
 
 
 def _stats(rl_final, t_final, rl_curve, episodes, optimum: float | None = None) -> dict:
-    from bicl.optimum import optimality_gap
-
     gap = rl_final - t_final
     return {
         "t_reward_mean": float(np.mean(t_final)),
@@ -68,24 +69,20 @@ def summarize(
     plots: dict[str, str] | None = None,
     reference: dict | None = None,
 ) -> dict:
-    """The ``summary.json`` content from the metrics history and the runs' (seed, c).
+    """The ``summary.json`` content from the metrics history and the runs' identities.
 
     ``reference`` (naive, random, optimum) comes from the runner; with an ``optimum`` every
     T-Reward also gets its ``optimality_gap``."""
-    from bicl.optimum import optimality_gap
-
     optimum = None if reference is None else reference.get("optimum")
     episodes = np.asarray([point["episode"] for point in history])
     rl, t = curves(history, "rl_reward"), curves(history, "t_reward")
-    cs = np.asarray([r["c"] for r in run_info], np.float64)
-    c_values = list(dict.fromkeys(float(c) for c in cs))
-    per_c = []
-    for c in c_values:
-        sel = cs == c
+    entries = []  # one per c; a baseline's runs are one group without c
+    for ident, sel in run_groups(run_info):
         stats = _stats(rl[-1, sel], t[-1, sel], rl[:, sel], episodes, optimum)
-        per_c.append({"c": c, "seeds": int(sel.sum()), **stats})
-    top = per_c[0] if len(per_c) == 1 else _stats(rl[-1], t[-1], rl, episodes, optimum)
+        entries.append({**ident, "seeds": len(sel), **stats})
+    top = entries[0] if len(entries) == 1 else _stats(rl[-1], t[-1], rl, episodes, optimum)
     top = {k: v for k, v in top.items() if k not in ("c", "seeds")}
+    with_c = "c" in entries[0]
     runs = [
         {
             **info,
@@ -100,15 +97,15 @@ def summarize(
     return {
         "env": env,
         "algo": algo,
-        "c": c_values,
-        "seeds": int(len(run_info) // max(1, len(c_values))),
+        **({"c": [e["c"] for e in entries]} if with_c else {}),
+        "seeds": int(len(run_info) // max(1, len(entries))),
         **top,
         "optimum": optimum,
         "episodes": int(episodes[-1]),
         "eval_points": len(history),
         "wall_s": float(wall_s),
         "params_sha256": sha256,
-        "per_c": per_c,
+        **({"per_c": entries} if with_c else {}),
         "runs": runs,
         "reference": reference,
         "plots": dict(plots or {}),
@@ -119,16 +116,29 @@ def _fmt(v: float | None, digits: int = 2) -> str:
     return "n/a" if v is None else f"{v:.{digits}f}"
 
 
+HEADERS = ("c", "seeds", "T-Reward", "95% CI", "RL-Reward", "R-Gap", "opt. gap", "converged at")
+
+
+def _entries(summary: dict) -> list[dict]:
+    """The table's groups: one per c (``per_c``), or the whole summary of a baseline."""
+    return summary.get("per_c", [summary])
+
+
+def headers(summary: dict) -> tuple[str, ...]:
+    """The table's columns; a baseline's table has no ``c``."""
+    return HEADERS if "per_c" in summary else HEADERS[1:]
+
+
 def table_rows(summary: dict) -> list[list[str]]:
     """Rows ``c, seeds, T-Reward mean, its 95% CI, RL-Reward, R-Gap, optimality gap,
-    convergence episode``."""
+    convergence episode`` (a baseline's without ``c``)."""
     rows = []
-    for e in summary["per_c"]:
+    for e in _entries(summary):
         lo, hi = e["t_reward_ci95"]
         conv = e["convergence_episode"]
         rows.append(
-            [
-                f"{e['c']:g}",
+            ([f"{e['c']:g}"] if "c" in e else [])
+            + [
                 str(e["seeds"]),
                 _fmt(e["t_reward_mean"]),
                 f"[{_fmt(lo)}, {_fmt(hi)}]",
@@ -141,16 +151,15 @@ def table_rows(summary: dict) -> list[list[str]]:
     return rows
 
 
-HEADERS = ("c", "seeds", "T-Reward", "95% CI", "RL-Reward", "R-Gap", "opt. gap", "converged at")
-
-
 def report_markdown(summary: dict, config: dict) -> str:
     """The text of ``report.md``: what ran, the summary table, links to the plots and files."""
     train = config["train"]
+    cols = headers(summary)
+    per = " per c" if "per_c" in summary else ""
     lines = [
         f"# Training report: {summary['algo']} on {summary['env']}",
         "",
-        f"{summary['episodes']} episodes, {summary['seeds']} seed(s) per c, "
+        f"{summary['episodes']} episodes, {summary['seeds']} seed(s){per}, "
         f"{summary['eval_points']} evaluation points (every {train['eval_every']} episodes, "
         f"{train['eval_episodes']} executions each), training wall time "
         f"{summary['wall_s']:.1f} s.",
@@ -160,8 +169,8 @@ def report_markdown(summary: dict, config: dict) -> str:
         "Returns are undiscounted and unshaped, goal bonus included; values at the last "
         "evaluation point, mean and 95% bootstrap CI over seeds.",
         "",
-        "| " + " | ".join(HEADERS) + " |",
-        "|" + "|".join("---:" for _ in HEADERS) + "|",
+        "| " + " | ".join(cols) + " |",
+        "|" + "|".join("---:" for _ in cols) + "|",
     ]
     lines += ["| " + " | ".join(row) + " |" for row in table_rows(summary)]
     ref = summary.get("reference")
@@ -175,8 +184,9 @@ def report_markdown(summary: dict, config: dict) -> str:
                 f"**{ref['naive']:.2f}**"
             )
             versus = " " + " ".join(
-                f"c={e['c']:g}: T-Reward {e['t_reward_mean'] - ref['naive']:+.2f} vs naive."
-                for e in summary["per_c"]
+                ("" if "c" not in e else f"c={e['c']:g}: ")
+                + f"T-Reward {e['t_reward_mean'] - ref['naive']:+.2f} vs naive."
+                for e in _entries(summary)
             )
         optimum = ref.get("optimum")
         lines += [
@@ -187,8 +197,7 @@ def report_markdown(summary: dict, config: dict) -> str:
             + (
                 f"**{_fmt(optimum)}**; opt. gap = (optimum - T-Reward) / |optimum|."
                 if optimum is not None
-                else "not available (too large, a random start, or no exact_space() for "
-                "this task)."
+                else "not available (too large, a random start, or no exact_space() for this task)."
             )
             + versus,
         ]
@@ -213,16 +222,14 @@ def report_markdown(summary: dict, config: dict) -> str:
     return "\n".join(lines)
 
 
-def rich_table(summary: dict):
+def rich_table(summary: dict) -> Table:
     """The summary table as a ``rich.table.Table`` (what ``bicl train`` prints at the end)."""
-    from rich.table import Table
-
     table = Table(
         title=f"{summary['algo']} on {summary['env']}: {summary['episodes']} episodes, "
         f"{summary['wall_s']:.0f} s",
         title_justify="left",
     )
-    for h in HEADERS:
+    for h in headers(summary):
         table.add_column(h, justify="right", no_wrap=True)
     for row in table_rows(summary):
         table.add_row(*row)
@@ -239,6 +246,4 @@ def rich_table(summary: dict):
 
 def write_report(run_dir: Path, summary: dict, config: dict) -> Path:
     """Write ``report.md`` atomically; returns its path."""
-    from bicl.training.rundir import atomic_write_text
-
     return atomic_write_text(run_dir / "report.md", report_markdown(summary, config))

@@ -32,14 +32,18 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from bicl.errors import BiclError
 
 #: Version of the run-directory layout and of the checkpointed state's structure, written to
-#: ``config.json`` as ``format``. Bump it whenever a checkpoint written before could no longer be
-#: restored (a new field in a learner or replay state, a renamed metric). History:
+#: ``config.json`` as ``format``. Bump it whenever a run directory written before could no longer
+#: be resumed as written (a new field in a learner or replay state, a renamed metric, another
+#: layout of config.json). History:
 #: 1 = up to bicl 0.1.0 of 2026-12 (some of these lack the replay buffer's ``ended`` field);
-#: 2 = task capabilities, ``plots/execution.png`` for every task.
-RUN_FORMAT = 2
+#: 2 = task capabilities, ``plots/execution.png`` for every task;
+#: 3 = run identity per algorithm: a baseline's config.json, metrics and summary carry no ``c``.
+RUN_FORMAT = 3
 
 #: every entry the runner creates in a run directory (``--force`` removes exactly these)
 RUN_ENTRIES: tuple[str, ...] = (
@@ -79,8 +83,6 @@ def to_jsonable(value: Any) -> Any:
     Non-finite floats become the strings ``"inf"``, ``"-inf"``, ``"nan"`` (strict JSON has no
     such numbers); :func:`from_json_float` reads them back.
     """
-    import numpy as np
-
     if isinstance(value, dict):
         return {str(k): to_jsonable(v) for k, v in value.items()}
     if isinstance(value, list | tuple):
@@ -181,6 +183,18 @@ LEADING_COLUMNS: tuple[str, ...] = (
 TRAILING_COLUMNS: tuple[str, ...] = ("train_return", "episode_length", "wall_s")
 
 
+def metric_rows(history: Sequence[dict], run_info: Sequence[dict]) -> list[dict]:
+    """One row per evaluation point per run from the history (a run's identity first)."""
+    rows = []
+    for point in history:
+        for r, info in enumerate(run_info):
+            row = {**info, "episode": int(point["episode"])}
+            row.update({k: v[r] for k, v in point["metrics"].items() if k != "episode"})
+            row["wall_s"] = point["wall_s"]
+            rows.append(row)
+    return rows
+
+
 def columns_of(rows: Sequence[dict]) -> list[str]:
     """Stable column order for ``rows``: leading columns, losses (sorted), trailing columns."""
     keys: set[str] = set()
@@ -226,7 +240,7 @@ class TensorBoard:
     """One tensorboardX writer per run in ``tb/<run label>/``, scalars ``eval/*``, ``train/*``."""
 
     def __init__(self, root: Path, labels: Sequence[str]):
-        from tensorboardX import SummaryWriter
+        from tensorboardX import SummaryWriter  # lazy: readers of run directories skip it
 
         self.writers = [SummaryWriter(logdir=str(root / label)) for label in labels]
 
@@ -273,7 +287,7 @@ class Checkpoints:
 
     def save(self, runs: Any, history: list[dict], episode: int) -> Path:
         """Checkpoint ``runs`` (a pytree of arrays) with ``history`` taken at ``episode``."""
-        import orbax.checkpoint as ocp
+        import orbax.checkpoint as ocp  # lazy: a second to import, needed only here
 
         name = checkpoint_name(episode)
         folder = self.root / name
@@ -302,7 +316,7 @@ class Checkpoints:
     def restore(self, target: Any) -> tuple[Any, list[dict], dict]:
         """Restore the latest checkpoint into ``target``'s structure and dtypes (an abstract
         tree, e.g. ``jax.eval_shape`` of the initial runs); returns (runs, history, record)."""
-        import orbax.checkpoint as ocp
+        import orbax.checkpoint as ocp  # lazy, as in save
 
         record = self.latest()
         if record is None:
@@ -321,5 +335,8 @@ class Checkpoints:
 
 
 def run_labels(run_info: Iterable[dict]) -> list[str]:
-    """Folder-friendly labels ``run00_seed0_c10`` of the runs."""
-    return [f"run{r['run']:02d}_seed{r['seed_index']}_c{r['c']:g}" for r in run_info]
+    """Folder-friendly labels ``run00_seed0_c10`` of the runs (a baseline's: ``run00_seed0``)."""
+    return [
+        f"run{r['run']:02d}_seed{r['seed_index']}" + (f"_c{r['c']:g}" if "c" in r else "")
+        for r in run_info
+    ]
