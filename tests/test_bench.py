@@ -156,9 +156,20 @@ def test_bench_env_graph_cli_json(capsys):
     assert r["ratio"] == pytest.approx(r["jax_steps_per_s"] / r["reference_steps_per_s"])
 
 
-def test_bench_env_refuses_task_without_reference():
+def test_bench_env_reference_is_the_tasks_capability():
+    """``make_reference`` asks the task (``Environment.reference_env``), not its type: the
+    route and graph tasks give theirs, a task without one (the corridor example) is refused."""
+    import pathlib
+
+    assert type(make_reference(bicl.make("route/N3_M3"), seed=1)) is NumpyRouteEnv
+    assert type(make_reference(bicl.make("graph/dense_3_5/0"))) is NumpyGraphEnv
+    corridor = pathlib.Path(__file__).resolve().parents[1] / "examples" / "shield_corridor.py"
+    env = bicl.make(f"{corridor}:make_corridor")
+    assert env.reference_env() is None
     with pytest.raises(BiclError, match="no Python/NumPy reference"):
-        make_reference(object())  # chosen by type: neither a RouteEnv nor a GraphEnv
+        make_reference(env)
+    with pytest.raises(BiclError, match="no Python/NumPy reference"):
+        make_reference(object())  # not an environment at all
 
 
 def test_train_bench_drivers_do_the_same_work():

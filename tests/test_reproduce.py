@@ -23,9 +23,13 @@ import pytest
 from bicl.alignment import penalty_schedule
 from bicl.cli import main
 from bicl.errors import BiclError
-from bicl.reproduce import Settings, reproduce
-from bicl.reproduce import report as rep
-from bicl.reproduce.experiments import CELL_COLUMNS, ORDER, TARGETS
+from bicl.reproduce import Settings, reproduce, targets
+from bicl.reproduce.cells import CELL_COLUMNS
+from bicl.reproduce.claims import spearman
+from bicl.reproduce.extras import extras_key
+from bicl.reproduce.report import build_report
+from bicl.reproduce.targets import TARGETS, order
+from bicl.reproduce.targets.table1 import claims_table1
 from bicl.stats import bootstrap_ci
 
 SETTINGS = Settings(
@@ -99,7 +103,7 @@ def _csv(path):
 
 def test_every_declared_file_with_its_columns(grid):
     out, result = grid
-    for name in ORDER:
+    for name in order():
         target = TARGETS[name]
         for file, columns in target.outputs.items():
             path = out / name / file
@@ -178,7 +182,7 @@ def test_report_sections_and_computed_verdicts(grid):
     out, _ = grid
     text = (out / "REPORT.md").read_text()
     assert "Quick smoke run" in text
-    for name in ORDER:
+    for name in order():
         assert f"## {TARGETS[name].title}" in text
     assert "| N3_M3 | 0 |" in text and "51.83" in text  # ours beside the paper's
     claims = [line for line in text.splitlines() if line.startswith("| table1 |")]
@@ -326,20 +330,18 @@ def _table1_rows(gaps, t_rewards, rl_rewards=None):
 
 
 def test_table1_verdicts_follow_the_numbers():
-    paper_like = rep.claims_table1(
+    paper_like = claims_table1(
         _table1_rows([4.0, 1.5, -0.9, -0.4, -0.1], [42.1, 42.0, 44.1, 47.4, 43.6])
     )
     assert [c.verdict for c in paper_like] == ["held", "did not hold", "held", "held"]
-    flipped = rep.claims_table1(
-        _table1_rows([0.0, 0.5, 1.0, 2.0, 3.0], [50.0, 45.0, 44.0, 43.0, 60.0])
-    )
+    flipped = claims_table1(_table1_rows([0.0, 0.5, 1.0, 2.0, 3.0], [50.0, 45.0, 44.0, 43.0, 60.0]))
     assert [c.verdict for c in flipped] == ["did not hold", "did not hold"] * 2
     assert "Spearman" in flipped[0].evidence[0]
-    assert rep.claims_table1([])[0].verdict.startswith("not checked")
+    assert claims_table1([])[0].verdict.startswith("not checked")
 
 
 def test_ranks_average_ties():
-    assert rep._spearman([0, 1, 5, 10, 50], [0.97, 0.0, 0.0, 0.0, 0.0]) < 0
+    assert spearman([0, 1, 5, 10, 50], [0.97, 0.0, 0.0, 0.0, 0.0]) < 0
 
 
 # ---------------------------------------------------------------------------------------------
@@ -392,23 +394,27 @@ def test_cli_ctrl_c_names_the_cell_and_exits_130(tmp_path, capsys, monkeypatch):
 
 
 def test_optimum_and_gap_columns_come_from_the_extras(grid, tmp_path):
-    """The exact optimum and reference teams (computed with --extras, cached in extras.json)
-    reach every row of their environment, with the optimality gap (optimum - T) / |optimum|."""
-    from bicl.reproduce.report import build_report
-
+    """The exact optimum and reference teams (computed by the driver with --extras, cached in
+    extras.json) reach every row of their environment, with the optimality gap
+    (optimum - T) / |optimum|; the report computes none of them."""
     out, _ = grid
     copy = tmp_path / "out"
     shutil.copytree(out / "table1", copy / "table1")
     # seeded values (computing them needs --extras): the report reads the cache as it stands
-    key = rep.extras_key(TARGETS["table1"].cells(SETTINGS)[0])
+    key = extras_key(TARGETS["table1"].cells(SETTINGS)[0])
     assert key == 'route/N3_M3 {"max_steps": 15}'  # the overrides are part of the key
     (copy / "extras.json").write_text(json.dumps({key: {"optimum": -28.38, "naive": -35.14}}))
-    build_report(copy, SETTINGS, targets=[TARGETS["table1"]], extras=False)
+    build_report(copy, SETTINGS, targets=[TARGETS["table1"]])
     for r in json.loads((copy / "table1" / "cells.json").read_text()):
         assert r["optimum"] == -28.38
         assert r["optimality_gap"] == pytest.approx((-28.38 - r["t_reward_mean"]) / 28.38)
         assert r["naive"] == -35.14
     assert "| N3_M3 | 0 |" in (copy / "REPORT.md").read_text()
+    # extras handed in by the driver take the cache's place
+    build_report(copy, SETTINGS, targets=[TARGETS["table1"]], extras={key: {"optimum": -20.0}})
+    assert {r["optimum"] for r in json.loads((copy / "table1" / "cells.json").read_text())} == {
+        -20.0
+    }
 
 
 def test_budget_scales_the_schedule_and_the_paper_budget_keeps_it():
@@ -480,3 +486,100 @@ def test_short_budgets_scale_qmix_epsilon_for_qmix_learners_only():
         "graph/dense_3_5/0", "qmix", episodes=2000, config=short.train_config(2000, 10000, "qmix")
     )
     assert plan.algo.cfg.qmix.eps_decay_episodes == 1000  # (the module stands BiCL in)
+
+
+# ---------------------------------------------------------------------------------------------
+# a target is one module
+
+TOY_MODULE = '''
+"""A toy target: Table I's N3_M3 training at two of its c (so a finished grid serves it)."""
+
+from bicl.reproduce.claims import Claim, verdict
+from bicl.reproduce.experiments import route_cell
+from bicl.reproduce.targets.base import Target
+from bicl.training.rundir import atomic_write_text
+
+
+def cells(settings):
+    return [route_cell("toy", "N3_M3", "N3_M3", "bicl", (0.0, 50.0), settings)]
+
+
+def write(results, folder):
+    atomic_write_text(folder / "toy.md", f"{len(results.rows)} rows\\n")
+
+
+def claims(results):
+    by_c = {r["c"]: r for r in results.rows}
+    held = [by_c[50.0]["r_gap_mean"] <= by_c[0.0]["r_gap_mean"]]
+    return [Claim("toy", "toy claim: R-Gap at c = 50 at most c = 0's", verdict(held), [])]
+
+
+TARGET = Target(
+    name="toy",
+    title="Toy target: N3_M3 at c = 0 and 50",
+    paper="nowhere",
+    algos=("bicl",),
+    episodes=6000,
+    build=cells,
+    files={"toy.md": ()},
+    write=write,
+    section=lambda results, out: [f"toy rows: {len(results.rows)}", ""],
+    claims=claims,
+)
+'''
+
+
+@pytest.fixture
+def toy_target(tmp_path, monkeypatch):
+    """The module above, registered like the built-in ones (``targets.load``), then removed."""
+    import sys
+
+    folder = tmp_path / "toy_pkg"
+    folder.mkdir()
+    (folder / "toy_target.py").write_text(TOY_MODULE)
+    monkeypatch.syspath_prepend(str(folder))
+    target = targets.load("toy_target")
+    yield target
+    del targets.TARGETS["toy"]
+    sys.modules.pop("toy_target", None)
+
+
+def test_builtin_targets_come_from_their_modules():
+    import importlib
+
+    names = [importlib.import_module(m).TARGET.name for m in targets.MODULES]
+    assert names == ["table1", "fig-alignment", "fig-route-baselines", "table2"]
+    assert order() == tuple(names) and tuple(TARGETS) == tuple(names)
+    assert targets.choices() == (*names, "all")
+    with pytest.raises(BiclError, match="exists already"):
+        targets.register(TARGETS["table1"])
+
+
+def test_a_new_target_module_reaches_the_registry_cli_grid_and_report(
+    grid, toy_target, tmp_path, capsys
+):
+    out, _ = grid
+    # registry, order and the command line's choices follow the module
+    assert order()[-1] == "toy" and targets.choices()[-2:] == ("toy", "all")
+    assert targets.targets_of("all")[-1] is toy_target
+    assert main(["reproduce", "toy", "--report-only", "--out", str(tmp_path / "none")]) == 0
+    assert "nothing to report" in capsys.readouterr().err
+    # the grid: Table I's finished cell serves it, nothing trains
+    copy = tmp_path / "out"
+    shutil.copytree(out, copy)
+    from bicl.reproduce.run import plan
+
+    (p,) = plan([toy_target], SETTINGS, copy, force=False)
+    assert (p.status, p.source) == ("reuse", "table1/N3_M3")
+    # the report: its files, its section after the built-in ones, its claim
+    report = build_report(copy, SETTINGS, targets=[toy_target])
+    assert [r["c"] for r in report["toy"].rows] == [0.0, 50.0]
+    for file in toy_target.outputs:
+        assert (copy / "toy" / file).is_file(), file
+    assert (copy / "toy" / "toy.md").read_text() == "2 rows\n"
+    cells = json.loads((copy / "toy" / "cells.json").read_text())
+    assert {r["run_dir"] for r in cells} == {"table1/N3_M3"}
+    text = (copy / "REPORT.md").read_text()
+    assert text.index(f"## {TARGETS['table2'].title}") < text.index("## Toy target")
+    assert "toy rows: 2" in text
+    assert any(line.startswith("| toy | toy claim:") for line in text.splitlines())

@@ -5,9 +5,9 @@ The JAX side goes through the protocol only (``bicl.step``, ``observe``, ``reset
 vmapped over a batch of environments, auto-resetting finished episodes. The reference side is
 what a Gymnasium user would write for the task: one environment object, Python loops over robots
 (and adversaries or edges), stepped in a Python loop with ``reset()`` when an episode ends. The
-reference is chosen by the environment's type (:func:`make_reference`): :class:`NumpyRouteEnv`
-for :class:`~bicl.envs.route.RouteEnv`, :class:`~bicl.bench.graph_reference.NumpyGraphEnv` for
-:class:`~bicl.envs.graph.GraphEnv`. Both sides compute the reward, the next state and every
+reference is the environment's own optional capability ``reference_env()`` (`docs/protocol.md`):
+:class:`NumpyRouteEnv` for the route task, :class:`~bicl.bench.graph_reference.NumpyGraphEnv`
+for the graph task. Both sides compute the reward, the next state and every
 robot's local observation on each step, and sample actions from the same distribution:
 
 * route (continuous moves): velocity uniform in ``[-v_max, v_max]``, guard uniform over all
@@ -20,17 +20,18 @@ from __future__ import annotations
 
 import math
 import time
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from bicl.bench.graph_reference import NumpyGraphEnv
-from bicl.envs.graph import GraphEnv
 from bicl.envs.protocol import ContinuousMoves, Environment, episode_over, step
-from bicl.envs.route import RouteEnv
 from bicl.errors import BiclError
+
+if TYPE_CHECKING:
+    from bicl.envs.route import RouteEnv
 
 
 class NumpyRouteEnv(gym.Env):
@@ -132,20 +133,19 @@ class NumpyRouteEnv(gym.Env):
         return self._observe(), reward, terminated, truncated, {}
 
 
-def make_reference(env: Environment, seed: int = 0) -> NumpyRouteEnv | NumpyGraphEnv:
-    """The plain Python/NumPy Gymnasium reference of ``env``'s task, chosen by its type."""
-    if isinstance(env, GraphEnv):
-        return NumpyGraphEnv(env, seed=seed)
-    if isinstance(env, RouteEnv):
-        return NumpyRouteEnv(env, seed=seed)
-    raise BiclError(
-        f"bench env: no Python/NumPy reference for {type(env).__name__} "
-        "(references exist for route and graph tasks)"
-    )
+def make_reference(env: Environment, seed: int = 0) -> Any:
+    """The plain Python/NumPy Gymnasium reference of ``env``'s task (its ``reference_env``)."""
+    ref = env.reference_env(seed=seed) if isinstance(env, Environment) else None
+    if ref is None:
+        raise BiclError(
+            f"bench env: no Python/NumPy reference for {type(env).__name__} (a task provides "
+            "one through Environment.reference_env; the route and graph tasks do)"
+        )
+    return ref
 
 
 def _reference_loop(
-    ref: NumpyRouteEnv | NumpyGraphEnv, rng: np.random.Generator, min_time: float
+    ref: Any, rng: np.random.Generator, min_time: float
 ) -> tuple[int, float, float]:
     """Step ``ref`` with its random actions for at least ``min_time`` seconds.
 
@@ -262,8 +262,8 @@ def bench_env(
     then ``ref_time`` seconds of the reference loop) so that load from other processes hits
     both alike; each rate is the median over ``reps``. Besides wall-clock rates (the headline
     numbers) we report rates per CPU-second of this process (``*_per_cpu_s``, ``cpu_ratio``),
-    which stay meaningful on a machine shared with other work. Route and graph tasks (the
-    reference is chosen by the env's type, :func:`make_reference`).
+    which stay meaningful on a machine shared with other work. Any task with a
+    ``reference_env`` (:func:`make_reference`).
     """
     ref = make_reference(env, seed=seed)
     if batch < 1 or steps < 1 or reps < 1:

@@ -18,11 +18,12 @@ from pathlib import Path
 
 from bicl.errors import BiclError
 
-TARGET_CHOICES = ("table1", "fig-alignment", "fig-route-baselines", "table2", "all")
-
 
 def add_parser(subparsers) -> None:
-    """Register ``bicl reproduce``."""
+    """Register ``bicl reproduce``; its target choices are the registered target modules'
+    (:func:`bicl.reproduce.targets.choices`)."""
+    from bicl.reproduce.targets import choices
+
     p = subparsers.add_parser(
         "reproduce",
         help="reproduce a table or figure of the paper (or all of them)",
@@ -30,7 +31,7 @@ def add_parser(subparsers) -> None:
         "resumable) and write CSV/JSON, tables (Markdown, LaTeX), figures, a marl-eval export "
         "and REPORT.md under --out. See docs/reproduce.md.",
     )
-    p.add_argument("target", choices=TARGET_CHOICES, help="what to reproduce")
+    p.add_argument("target", choices=choices(), help="what to reproduce")
     p.add_argument("--seeds", type=int, default=None, help="seeds per cell (default 3; quick 2)")
     p.add_argument("--seed", type=int, default=0, help="base seed (default 0)")
     p.add_argument(
@@ -146,9 +147,9 @@ def run(args) -> int:
         sys.stderr.write(f"bicl: nothing to report yet in {out}\n")
         return 0
     print(f"report: {report['REPORT.md']}")
-    for name, info in report.items():
+    for name, res in report.items():
         if name != "REPORT.md":
-            print(f"  {name}: {len(info['data'])}/{info['n_cells']} cells -> {Path(out) / name}/")
+            print(f"  {name}: {len(res.data)}/{res.n_cells} cells -> {Path(out) / name}/")
     print(f"wall time: {result['info']['wall_s']:.0f} s")
     grid = result["grid"]
     if grid is None:

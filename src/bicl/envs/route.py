@@ -241,6 +241,12 @@ class RouteEnv(Environment):
         plot_route_trajectory(self, rollout, path, title=title)
         return "Decentralised route execution"
 
+    def reference_env(self, seed: int = 0):
+        """:class:`bicl.bench.env.NumpyRouteEnv` over these parameters."""
+        from bicl.bench.env import NumpyRouteEnv  # lazy: gymnasium, and bench imports us
+
+        return NumpyRouteEnv(self, seed=seed)
+
 
 # --------------------------------------------------------------------------------------------
 # construction and validation

@@ -1,11 +1,16 @@
 """``bicl reproduce``: the paper's tables and figures as declarative grids of training cells.
 
-* :mod:`bicl.reproduce.experiments`: what each target (``table1``, ``fig-alignment``,
-  ``fig-route-baselines``, ``table2``) trains, with which settings, and which files it writes;
+* :mod:`bicl.reproduce.targets`: one module per target (``table1``, ``fig-alignment``,
+  ``fig-route-baselines``, ``table2``) with its paper numbers, cells, tables, figures and claims;
+  the registry, the command line's choices and the report's order come from these modules;
+* :mod:`bicl.reproduce.experiments`: the settings and cells the targets share;
 * :mod:`bicl.reproduce.run`: the grid driver (skip finished cells, resume interrupted ones,
   reuse equivalent ones, one progress bar);
-* :mod:`bicl.reproduce.report`: CSV/JSON per cell, the tables in the paper's layout, figures, a
-  marl-eval export and ``REPORT.md`` with our numbers beside the paper's.
+* :mod:`bicl.reproduce.extras`: the exact optimum, reference teams and env throughput per
+  environment, computed here by :func:`reproduce` and handed to the report;
+* :mod:`bicl.reproduce.report`: per-cell CSV/JSON, each target's files, a marl-eval export and
+  ``REPORT.md`` with our numbers beside the paper's (numbers from :mod:`~bicl.reproduce.cells`,
+  formats from :mod:`~bicl.reproduce.tables`, verdicts from :mod:`~bicl.reproduce.claims`).
 
 :func:`reproduce` runs a target end to end; ``docs/reproduce.md`` describes everything.
 """
@@ -20,9 +25,10 @@ import time
 from pathlib import Path
 from typing import Any
 
-from bicl.reproduce.experiments import ORDER, QUICK, TARGETS, Settings, targets_of
+from bicl.reproduce.experiments import QUICK, Settings
+from bicl.reproduce.targets import TARGETS, Target, choices, order, targets_of
 
-__all__ = ["ORDER", "QUICK", "TARGETS", "Settings", "reproduce"]
+__all__ = ["QUICK", "TARGETS", "Settings", "Target", "choices", "order", "reproduce"]
 
 
 def reproduce(
@@ -38,15 +44,18 @@ def reproduce(
 ) -> dict[str, Any]:
     """Run ``target`` (a target name or ``all``) into ``out`` and write its report.
 
-    ``extras`` (exact optimum, reference teams, env throughput per environment) default to on
-    for full runs and off for ``quick`` ones; ``report_only`` trains nothing and rebuilds the
-    reports from the cells already there. Returns ``{"grid": GridResult | None, "report":
-    build_report's result, "info": the invocation record}``. Raises ``BiclError`` for bad input
-    or missing algorithms before anything is written.
+    ``extras`` (exact optimum, reference teams, env throughput per environment; computed here for
+    every cell with results, cached in ``OUT/extras.json``, then handed to the report) default to
+    on for full runs and off for ``quick`` ones, which use the cache as it stands;
+    ``report_only`` trains nothing and rebuilds the reports from the cells already there.
+    Returns ``{"grid": GridResult | None, "report": build_report's result, "info": the
+    invocation record}``. Raises ``BiclError`` for bad input or missing algorithms before
+    anything is written.
     """
-    from bicl.reproduce.experiments import check_algorithms
+    from bicl.reproduce.extras import compute_extras
     from bicl.reproduce.report import build_report
-    from bicl.reproduce.run import run_grid
+    from bicl.reproduce.run import finished_cells, run_grid
+    from bicl.reproduce.targets import check_algorithms
     from bicl.training.rundir import atomic_write_json
 
     settings = settings or Settings()
@@ -78,11 +87,15 @@ def reproduce(
         atomic_write_json(log_path, [*log, info])
     else:
         return {"grid": grid, "report": {}, "info": info}
+    if (not settings.quick) if extras is None else extras:
+        extra = compute_extras(finished_cells(settings, out), out)
+    else:
+        extra = None  # the cache as it stands
     report = build_report(
         out,
         settings,
         targets=targets,
-        extras=(not settings.quick) if extras is None else extras,
+        extras=extra,
         run_info=info,
         diverged=None if grid is None else {**grid.diverged, **grid.failed},
     )

@@ -37,7 +37,9 @@ from pathlib import Path
 from typing import Any
 
 from bicl.errors import BiclError
-from bicl.reproduce.experiments import ORDER, TARGETS, Cell, Settings, Target
+from bicl.progress import Progress
+from bicl.reproduce.experiments import NO_C, Cell, Settings
+from bicl.reproduce.targets import Target, all_cells
 from bicl.training.rundir import RUN_FORMAT
 
 
@@ -76,11 +78,14 @@ def mismatch(cell: Cell, config: dict) -> str | None:
     """Why the run described by ``config`` (its ``config.json``) is not ``cell``'s training, or
     None if it is (the episode budget aside: a shorter run can be extended)."""
     want = _jsonable(cell.train_kwargs())
+    c = config.get("c") if isinstance(config, dict) else None
+    if c is None and tuple(cell.c) == NO_C:
+        c = want["c"]  # a baseline's run may record no c: it takes none
     try:
         have = {
             "env": config["env"]["name"],
             "algo": config["algo"]["name"],
-            "c": config["c"],
+            "c": c,
             "seeds": config["seeds"],
             "seed": config["seed"],
             "overrides": config["env"]["overrides"],
@@ -119,11 +124,6 @@ def run_state(cell: Cell, run_dir: Path) -> tuple[str, int, str]:
     return "partial", done, ""
 
 
-def all_cells(settings: Settings) -> list[Cell]:
-    """Every cell of every target under ``settings`` (the candidates for reuse)."""
-    return [c for name in ORDER for c in TARGETS[name].cells(settings)]
-
-
 def equivalents(cells: Sequence[Cell], candidates: Sequence[Cell]) -> dict[str, list[Cell]]:
     """For each of ``cells`` (by path), the other ``candidates`` whose run directory could serve
     it (:meth:`Cell.same_training`), in ``candidates`` order."""
@@ -145,7 +145,7 @@ def locate(
 ) -> Path | None:
     """The finished run directory that serves ``cell`` (its own, or an equivalent cell's), or
     None if there is none yet. ``others``: its equivalent cells (default: searched among
-    :func:`all_cells`)."""
+    :func:`bicl.reproduce.targets.all_cells`)."""
     if run_state(cell, out / cell.path)[0] == "done":
         return out / cell.path
     if others is None:
@@ -154,6 +154,14 @@ def locate(
         if run_state(other, out / other.path)[0] == "done":
             return out / other.path
     return None
+
+
+def finished_cells(settings: Settings, out: Path) -> list[Cell]:
+    """Every cell of every target that a finished run directory serves, in the report's order
+    (the cells whose environments get extras)."""
+    cells = all_cells(settings)
+    same = equivalents(cells, cells)
+    return [c for c in cells if locate(c, out, settings, same[c.path]) is not None]
 
 
 def plan(targets: Sequence[Target], settings: Settings, out: Path, force: bool) -> list[CellPlan]:
@@ -216,57 +224,27 @@ def _last_episode(metrics: Path) -> int | None:
 
 
 class GridProgress:
-    """One bar over the whole grid (a rich bar on a terminal, log lines otherwise, or nothing).
+    """One :class:`bicl.progress.Progress` bar over the whole grid, in run-episodes.
 
     ``watch(plan, run_dir)`` starts a thread that follows the cell's ``metrics.jsonl``;
     ``finish_cell`` stops it and books the cell as complete.
     """
 
     def __init__(self, plans: Sequence[CellPlan], enabled: bool):
-        from rich.console import Console
-
-        self.console = Console(stderr=True)
-        self.mode = "off" if not enabled else ("bar" if self.console.is_terminal else "log")
         self.total = sum(p.remaining for p in plans)
         self.n_cells = len(plans)
         self.booked = 0  # run-episodes of finished cells
-        self.bar = None
+        self.bar = Progress(enabled, self.total, label="reproduce", unit="run-episodes")
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._logged = 0.0
-        if self.mode == "bar":
-            from rich.progress import (
-                BarColumn,
-                MofNCompleteColumn,
-                Progress,
-                TextColumn,
-                TimeElapsedColumn,
-                TimeRemainingColumn,
-            )
-
-            self.bar = Progress(
-                TextColumn("[bold]{task.description}"),
-                BarColumn(),
-                MofNCompleteColumn(),
-                TextColumn("run-episodes"),
-                TimeElapsedColumn(),
-                TextColumn("ETA"),
-                TimeRemainingColumn(),
-                console=self.console,
-            )
-            self.task = self.bar.add_task("reproduce", total=max(self.total, 1), completed=0)
-            self.bar.start()
 
     def message(self, text: str) -> None:
-        if self.mode == "bar":
-            self.bar.console.print(text, highlight=False, markup=False)
-        elif self.mode == "log":
-            self.console.print(text, highlight=False, markup=False)
+        self.bar.message(text)
 
     def watch(self, index: int, p: CellPlan, run_dir: Path) -> None:
         label = f"[{index + 1}/{self.n_cells}] {p.cell.path}"
-        if self.mode == "bar":
-            self.bar.update(self.task, description=label)
+        self.bar.describe(label)
         self.message(
             f"{label}: {p.status}"
             + (f" from episode {p.done_episodes}" if p.status == "resume" else "")
@@ -280,13 +258,12 @@ class GridProgress:
                 if ep is None:
                     continue
                 done = self.booked + max(0, ep - p.done_episodes) * p.cell.runs
-                if self.mode == "bar":
-                    self.bar.update(self.task, completed=done)
-                elif self.mode == "log" and self.total and done - self._logged >= 0.05 * self.total:
+                self.bar.update(done)
+                if self.total and done - self._logged >= 0.05 * self.total:
                     self._logged = done
-                    self.message(f"  {p.cell.path}: episode {ep}/{p.cell.episodes}")
+                    self.bar.log(f"  {p.cell.path}: episode {ep}/{p.cell.episodes}")
 
-        if self.mode != "off":
+        if self.bar.mode != "off":
             self._thread = threading.Thread(target=follow, daemon=True)
             self._thread.start()
 
@@ -296,15 +273,12 @@ class GridProgress:
             self._thread.join()
             self._thread = None
         self.booked += p.remaining
-        if self.mode == "bar":
-            self.bar.update(self.task, completed=self.booked)
+        self.bar.update(self.booked)
         self.message(f"  {p.cell.path}: {status} in {wall_s:.0f} s")
 
     def close(self) -> None:
         self._stop.set()
-        if self.bar is not None:
-            self.bar.stop()
-            self.bar = None
+        self.bar.close()
 
 
 # ---------------------------------------------------------------------------------------------
