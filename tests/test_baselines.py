@@ -276,8 +276,8 @@ def test_onpolicy_noise_period(period):
 
     loop = OnPolicyLoop(env, 4, 0.99, act, lambda s, t, k: (s, {}), noise_period=period)
     traj, _, _ = loop.collect(None, jax.random.PRNGKey(0))
-    z = np.asarray(traj["z"])  # [T, E]
-    assert bool(np.all(traj["has_noise"])) == (period != 1)
+    z = np.asarray(traj.extra["z"])  # [T, E]
+    assert bool(np.all(traj.extra["has_noise"])) == (period != 1)
     blocks = np.zeros(7) if period == 0 else np.arange(7) // period
     for t in range(7):
         for u in range(7):

@@ -11,6 +11,7 @@ import pytest
 import bicl
 from bicl.envs.route import RouteState
 from bicl.learners.ddpg import DDPG, DDPGConfig, VelocityCodec
+from bicl.transition import Transition
 
 
 def _learner(**cfg):
@@ -23,14 +24,18 @@ def _batch(env, key, n=64):
     pos = jax.random.uniform(ks[0], (n, env.n_robots)) * env.params.length
     nxt = jnp.clip(pos + jax.random.uniform(ks[1], (n, env.n_robots)) * 3.0, 0, env.params.length)
     t = jnp.zeros((n,), jnp.int32)
-    return {
-        "state": RouteState(pos=pos, t=t),
-        "next_state": RouteState(pos=nxt, t=t + 1),
-        "feats": jax.random.uniform(ks[2], (n, env.n_robots, 1), minval=-1.0, maxval=1.0),
-        "reward": jax.random.normal(ks[3], (n,)),
-        "terminated": jax.random.uniform(ks[4], (n,)) < 0.2,
-        "valid": jnp.ones((n,), bool),
-    }
+    zeros = jnp.zeros((n, env.n_robots))
+    return Transition(
+        state=RouteState(pos=pos, t=t),
+        x=zeros,
+        y=zeros.astype(jnp.int32),
+        reward=jax.random.normal(ks[3], (n,)),
+        next_state=RouteState(pos=nxt, t=t + 1),
+        terminated=jax.random.uniform(ks[4], (n,)) < 0.2,
+        valid=jnp.ones((n,), bool),
+        ended=jnp.zeros((n,), bool),
+        extra=jax.random.uniform(ks[2], (n, env.n_robots, 1), minval=-1.0, maxval=1.0),
+    )
 
 
 def test_twin_critic_target_is_the_minimum_of_both_target_critics():
@@ -38,18 +43,18 @@ def test_twin_critic_target_is_the_minimum_of_both_target_critics():
     st = ddpg.init(jax.random.PRNGKey(0))
     batch = _batch(env, jax.random.PRNGKey(1))
     # the two critics start from independent initialisations
-    q = jax.vmap(lambda s, f: ddpg.qs(st.critic, s, f))(batch["state"], batch["feats"])
+    q = jax.vmap(lambda s, f: ddpg.qs(st.critic, s, f))(batch.state, batch.extra)
     assert q.shape == (64, 2) and not np.allclose(q[:, 0], q[:, 1])
 
     # the loss the update reports is the squared error to r + gamma (1 - d) min_j Q'_j(s', pi'(s'))
     _, losses = ddpg.update(st, batch, jax.random.PRNGKey(2))
     q_next = []
     for i in range(64):
-        s_next = jax.tree.map(lambda a, i=i: a[i], batch["next_state"])
+        s_next = jax.tree.map(lambda a, i=i: a[i], batch.next_state)
         f = jnp.tanh(ddpg.raw(st.actor_target, s_next))
         q_next.append(min(float(v) for v in ddpg.qs(st.critic_target, s_next, f)))
-    target = np.asarray(batch["reward"]) + 0.9 * (
-        1 - np.asarray(batch["terminated"], np.float32)
+    target = np.asarray(batch.reward) + 0.9 * (
+        1 - np.asarray(batch.terminated, np.float32)
     ) * np.asarray(q_next)
     expected = np.mean(np.sum((np.asarray(q) - target[:, None]) ** 2, axis=1))
     assert float(losses["critic_loss"]) == pytest.approx(expected, rel=1e-4)
@@ -129,11 +134,11 @@ def test_actor_value_is_the_first_critic(twin):
     st = ddpg.init(jax.random.PRNGKey(0))
     batch = _batch(env, jax.random.PRNGKey(1), n=8)
     for i in range(8):
-        s = jax.tree.map(lambda a, i=i: a[i], batch["state"])
-        f = batch["feats"][i]
+        s = jax.tree.map(lambda a, i=i: a[i], batch.state)
+        f = batch.extra[i]
         np.testing.assert_allclose(ddpg.q(st.critic, s, f), ddpg.qs(st.critic, s, f)[0], rtol=1e-6)
     if twin:
-        s = jax.tree.map(lambda a: a[0], batch["state"])
-        grad = jax.grad(lambda cp: ddpg.q(cp, s, batch["feats"][0]))(st.critic)
+        s = jax.tree.map(lambda a: a[0], batch.state)
+        grad = jax.grad(lambda cp: ddpg.q(cp, s, batch.extra[0]))(st.critic)
         assert all(float(jnp.abs(g[1]).max()) == 0.0 for g in jax.tree.leaves(grad))
         assert any(float(jnp.abs(g[0]).max()) > 0.0 for g in jax.tree.leaves(grad))

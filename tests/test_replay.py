@@ -13,6 +13,16 @@ import bicl
 from bicl.algos.base import HParams, TrainConfig
 from bicl.algos.qmix import QMIXBaseline
 from bicl.replay import make_replay, nstep_transition
+from bicl.transition import Transition
+
+
+def _transition(v=None, **fields) -> Transition:
+    """A Transition with the given fields (``v``: a payload stored as ``extra``); the rest
+    are zeros shaped like ``valid``."""
+    zeros = jnp.zeros_like(fields["valid"], jnp.float32)
+    full = {k: fields.get(k, zeros) for k in ("state", "x", "y", "reward", "next_state")}
+    full.update(terminated=fields.get("terminated", fields["valid"] & False))
+    return Transition(**full, valid=fields["valid"], ended=fields["ended"], extra=v)
 
 
 def _plain_nstep(reward, valid, ended, terminated, gamma):
@@ -40,24 +50,24 @@ def test_nstep_transition_matches_plain_loop(n, b, gamma, seed):
     valid = rng.random((b, n)) < 0.8
     ended = rng.random((b, n)) < 0.3
     terminated = ended & (rng.random((b, n)) < 0.5)
-    seq = {
-        "state": jnp.arange(b * n, dtype=jnp.float32).reshape(b, n),
-        "next_state": {"pos": jnp.asarray(rng.normal(size=(b, n, 3)), jnp.float32)},
-        "reward": jnp.asarray(reward),
-        "valid": jnp.asarray(valid),
-        "ended": jnp.asarray(ended),
-        "terminated": jnp.asarray(terminated),
-    }
+    seq = _transition(
+        state=jnp.arange(b * n, dtype=jnp.float32).reshape(b, n),
+        next_state={"pos": jnp.asarray(rng.normal(size=(b, n, 3)), jnp.float32)},
+        reward=jnp.asarray(reward),
+        valid=jnp.asarray(valid),
+        ended=jnp.asarray(ended),
+        terminated=jnp.asarray(terminated),
+    )
     out = nstep_transition(seq, gamma)
     for i in range(b):
         g, m, last, term = _plain_nstep(reward[i], valid[i], ended[i], terminated[i], gamma)
-        np.testing.assert_allclose(out["reward"][i], g, rtol=1e-5, atol=1e-5)
-        np.testing.assert_allclose(out["discount"][i], gamma**m, rtol=1e-5)
-        want_next = seq["next_state"]["pos"][i, last]
-        np.testing.assert_array_equal(out["next_state"]["pos"][i], want_next)
-        assert bool(out["terminated"][i]) == term
-        assert float(out["state"][i]) == i * n  # the first step's own fields
-        assert bool(out["valid"][i]) == bool(valid[i, 0])
+        np.testing.assert_allclose(out.reward[i], g, rtol=1e-5, atol=1e-5)
+        np.testing.assert_allclose(out.discount[i], gamma**m, rtol=1e-5)
+        want_next = seq.next_state["pos"][i, last]
+        np.testing.assert_array_equal(out.next_state["pos"][i], want_next)
+        assert bool(out.terminated[i]) == term
+        assert float(out.state[i]) == i * n  # the first step's own fields
+        assert bool(out.valid[i]) == bool(valid[i, 0])
 
 
 def test_nstep_buffer_windows_stay_in_order_and_in_episode():
@@ -67,14 +77,14 @@ def test_nstep_buffer_windows_stay_in_order_and_in_episode():
     buf = make_replay(1000, 8, 64, n_step=n, n_envs=n_envs, gamma=gamma)
 
     def tr(t, env_reward):
-        return {
-            "state": jnp.full((n_envs,), t, jnp.int32),
-            "reward": env_reward,
-            "next_state": jnp.full((n_envs,), t + 1, jnp.int32),
-            "valid": jnp.ones((n_envs,), bool),
-            "ended": jnp.full((n_envs,), t % 3 == 2),
-            "terminated": jnp.full((n_envs,), t % 3 == 2),
-        }
+        return _transition(
+            state=jnp.full((n_envs,), t, jnp.int32),
+            reward=env_reward,
+            next_state=jnp.full((n_envs,), t + 1, jnp.int32),
+            valid=jnp.ones((n_envs,), bool),
+            ended=jnp.full((n_envs,), t % 3 == 2),
+            terminated=jnp.full((n_envs,), t % 3 == 2),
+        )
 
     state = buf.init(jax.tree.map(lambda x: x[0], tr(0, jnp.zeros(n_envs))))
     for t in range(30):
@@ -82,10 +92,10 @@ def test_nstep_buffer_windows_stay_in_order_and_in_episode():
     assert bool(buf.can_sample(state))
     batch = buf.sample(state, jax.random.PRNGKey(0)).experience
     for t0, g, nxt, disc in zip(
-        np.asarray(batch["state"]),
-        np.asarray(batch["reward"]),
-        np.asarray(batch["next_state"]),
-        np.asarray(batch["discount"]),
+        np.asarray(batch.state),
+        np.asarray(batch.reward),
+        np.asarray(batch.next_state),
+        np.asarray(batch.discount),
         strict=True,
     ):
         steps = range(t0, (t0 // 3) * 3 + 3)  # to the end of t0's episode
@@ -109,14 +119,18 @@ def test_qmix_nstep_target_uses_the_buffer_discount():
     st_ = algo.init(jax.random.PRNGKey(1), HParams())
     s = env.reset(jax.random.PRNGKey(0))
     batch = jax.tree.map(lambda x: jnp.stack([x] * 4), algo._template(st_.learner))
-    batch["state"], batch["next_state"] = (jax.tree.map(lambda x: jnp.stack([x] * 4), s),) * 2
-    batch["valid"] = jnp.ones(4, bool)
-    batch["reward"] = jnp.asarray([0.0, 1.0, 2.0, 3.0])
-    batch["discount"] = jnp.asarray([0.0, 0.5, 1.0, 0.25])
-    q = learner.q_tot(st_.learner.params, s, batch["option"][0])
+    stacked = jax.tree.map(lambda x: jnp.stack([x] * 4), s)
+    batch = batch.replace(
+        state=stacked,
+        next_state=stacked,
+        valid=jnp.ones(4, bool),
+        reward=jnp.asarray([0.0, 1.0, 2.0, 3.0]),
+        discount=jnp.asarray([0.0, 0.5, 1.0, 0.25]),
+    )
+    q = learner.q_tot(st_.learner.params, s, batch.extra[0])
     qa = learner.greedy_options(st_.learner, s)
     q_next = learner.q_tot(st_.learner.target, s, qa)
-    target = batch["reward"] + batch["discount"] * q_next
+    target = batch.reward + batch.discount * q_next
     want = float(jnp.mean((q - target) ** 2))
     _, info = learner.update(st_.learner, batch, jax.random.PRNGKey(2))
     np.testing.assert_allclose(float(info["td_loss"]), want, rtol=1e-5)
@@ -133,16 +147,16 @@ def test_masked_add_is_a_no_op_when_inactive(n_step, active, seed):
     sequence of masked adds equals the sequence of the active adds alone (the runs-vmapped
     loop relies on it); the buffer wraps around (capacity 8 transitions, 2 envs per add)."""
     buf = make_replay(8, 2, 4, n_step=n_step, n_envs=2, gamma=0.9)
-    template = {"v": jnp.zeros(3), "valid": jnp.zeros((), bool), "ended": jnp.zeros((), bool)}
+    template = _transition(v=jnp.zeros(3), valid=jnp.zeros((), bool), ended=jnp.zeros((), bool))
     add = jax.jit(buf.add)
     rng = np.random.default_rng(seed)
     masked, plain = buf.init(template), buf.init(template)
     for on in active:
-        batch = {
-            "v": jnp.asarray(rng.normal(size=(2, 3)), jnp.float32),
-            "valid": jnp.ones(2, bool),
-            "ended": jnp.asarray(rng.random(2) < 0.3),
-        }
+        batch = _transition(
+            v=jnp.asarray(rng.normal(size=(2, 3)), jnp.float32),
+            valid=jnp.ones(2, bool),
+            ended=jnp.asarray(rng.random(2) < 0.3),
+        )
         masked = add(masked, batch, jnp.asarray(on))
         if on:
             plain = buf.add(plain, batch)

@@ -10,10 +10,10 @@ from collections.abc import Callable
 from typing import Any
 
 import jax
-import jax.numpy as jnp
 from flax import struct
 
-from bicl.envs.protocol import Environment, episode_over, step
+from bicl.envs.protocol import Environment, episode_over
+from bicl.transition import masked_step
 
 Policy = Callable[[Any, jax.Array], tuple[jax.Array, jax.Array]]
 
@@ -40,11 +40,8 @@ def rollout(env: Environment, act: Policy, key: jax.Array) -> Rollout:
     def body(carry, k):
         s, over = carry
         x, y = act(s, k)
-        out = step(env, s, x, y)
-        live = ~over
-        nxt = jax.tree.map(lambda a, b: jnp.where(live, a, b), out.next_state, s)
-        r = jnp.where(live, out.reward, 0.0)
-        return (nxt, over | episode_over(env, out.next_state)), (s, x, y, r, live)
+        ms = masked_step(env, s, over, x, y)
+        return (ms.next_state, ms.over), (s, x, y, ms.reward, ms.live)
 
     (s_end, _), (states, x, y, r, live) = jax.lax.scan(
         body, (s0, episode_over(env, s0)), jax.random.split(k_run, env.max_steps)

@@ -116,30 +116,31 @@ def plot_training_curves(
     episodes,
     rl_reward,
     t_reward,
-    c_of_run,
+    group_of_run,
     path: str | Path,
     title: str | None = None,
     references: dict[str, float] | None = None,
 ) -> Path:
     """RL-Reward (solid) and T-Reward (dashed) against the training episode, one colour per
-    ``c``: the seed mean, with the seeds' min-max range of T-Reward shaded.
+    group of runs: the seed mean, with the seeds' min-max range of T-Reward shaded.
 
-    ``rl_reward`` and ``t_reward`` are ``[P, R]`` (evaluation points x runs), ``c_of_run`` is
-    ``[R]``; ``references`` (label -> return, e.g. the naive team) are drawn as grey
-    horizontal lines.
+    ``rl_reward`` and ``t_reward`` are ``[P, R]`` (evaluation points x runs); ``group_of_run``
+    is ``[R]``: each run's group, a label (``"c=10"``, ``"maddpg"``) or a number (a c value,
+    shown as ``c=<value>``); ``references`` (label -> return, e.g. the naive team) are drawn as
+    grey horizontal lines.
     """
     ep = np.asarray(episodes)
     rl, t = np.asarray(rl_reward, np.float64), np.asarray(t_reward, np.float64)
-    cs = np.asarray(c_of_run, np.float64)
-    values = list(dict.fromkeys(cs.tolist()))
+    groups = [g if isinstance(g, str) else f"c={float(g):g}" for g in group_of_run]
+    values = list(dict.fromkeys(groups))
     cmap = plt.get_cmap("viridis" if len(values) > 3 else "tab10")
     fig, ax = plt.subplots(figsize=(8.0, 4.6))
-    for k, c in enumerate(values):
+    for k, g in enumerate(values):
         colour = cmap(k / max(1, len(values) - 1)) if len(values) > 3 else cmap(k)
-        sel = cs == c
+        sel = np.asarray([x == g for x in groups])
         n = int(sel.sum())
-        ax.plot(ep, rl[:, sel].mean(axis=1), color=colour, lw=2, label=f"c={c:g} RL-Reward")
-        ax.plot(ep, t[:, sel].mean(axis=1), color=colour, lw=2, ls="--", label=f"c={c:g} T-Reward")
+        ax.plot(ep, rl[:, sel].mean(axis=1), color=colour, lw=2, label=f"{g} RL-Reward")
+        ax.plot(ep, t[:, sel].mean(axis=1), color=colour, lw=2, ls="--", label=f"{g} T-Reward")
         if n > 1:
             ax.fill_between(
                 ep, t[:, sel].min(axis=1), t[:, sel].max(axis=1), color=colour, alpha=0.12, lw=0
@@ -148,7 +149,7 @@ def plot_training_curves(
         ax.axhline(value, color="dimgray", lw=1, ls=(0, (1, 1 + k)), label=f"{label} {value:.2f}")
     ax.set_xlabel("training episode")
     ax.set_ylabel("return (undiscounted, unshaped)")
-    seeds = int(len(cs) // max(1, len(values)))
+    seeds = int(len(groups) // max(1, len(values)))
     ax.set_title(title or f"learning curves (mean of {seeds} seed(s); band: T-Reward range)")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, ncols=2 if len(values) > 1 else 1, loc="lower right")

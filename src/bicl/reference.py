@@ -22,13 +22,13 @@ after the episode is over add nothing.
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from typing import Any
 
 import jax
 import jax.numpy as jnp
 
-from bicl.envs.protocol import ContinuousMoves, Environment, episode_over, step
+from bicl.envs.protocol import ContinuousMoves, Environment
+from bicl.evaluation import Policy, rollout
 
 
 def greedy_guards(env: Environment, state: Any, x: jax.Array) -> jax.Array:
@@ -62,29 +62,13 @@ def random_moves(env: Environment, state: Any, key: jax.Array) -> jax.Array:
     return jax.random.categorical(key, jnp.where(mask, 0.0, -jnp.inf), axis=-1).astype(jnp.int32)
 
 
-Policy = Callable[[Any, jax.Array], tuple[jax.Array, jax.Array]]  # (state, key) -> (x, y)
-
-
 def rollout_return(env: Environment, policy: Policy, key: jax.Array) -> jax.Array:
-    """Undiscounted unshaped return of one episode of ``policy`` (jittable, vmappable).
+    """Undiscounted unshaped return of one episode of ``policy`` (jittable, vmappable):
+    :func:`bicl.evaluation.rollout`'s, the return of ``env.max_steps`` masked steps.
 
-    ``policy(state, key) -> (x, y)``. The scan runs ``env.max_steps`` steps; once the episode is
-    over the state is frozen and the reward masked.
+    ``policy(state, key) -> (x, y)``.
     """
-    reset_key, run_key = jax.random.split(key)
-    state0 = env.reset(reset_key)
-
-    def body(carry, k):
-        state, total = carry
-        over = episode_over(env, state)
-        x, y = policy(state, k)
-        out = step(env, state, x, y)
-        state = jax.tree_util.tree_map(lambda a, b: jnp.where(over, a, b), state, out.next_state)
-        return (state, total + jnp.where(over, 0.0, out.reward)), None
-
-    keys = jax.random.split(run_key, env.max_steps)
-    (_, total), _ = jax.lax.scan(body, (state0, jnp.zeros((), jnp.float32)), keys)
-    return total
+    return rollout(env, policy, key).ret
 
 
 @jax.jit

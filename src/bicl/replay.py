@@ -18,6 +18,8 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from bicl.transition import Transition
+
 
 def make_replay(
     capacity: int,
@@ -31,10 +33,10 @@ def make_replay(
 ):
     """A FIFO buffer; ``add`` takes a leading batch axis of envs (``n_envs`` of them).
 
-    Transitions are whole pytrees (env states included), so a learner can recompute any
-    observation or mask it needs from the stored states instead of the buffer knowing about it.
-    With ``n_step > 1`` transitions must carry ``valid`` and ``ended`` (bool: the episode is
-    over after this step) and samples gain a ``discount`` key (see :func:`nstep_transition`).
+    Transitions (:class:`bicl.transition.Transition`) are whole pytrees (env states included),
+    so a learner can recompute any observation or mask it needs from the stored states instead
+    of the buffer knowing about it. With ``n_step > 1`` samples carry a ``discount`` (see
+    :func:`nstep_transition`).
     """
     if n_step < 1:
         raise ValueError(f"n_step must be >= 1, got {n_step}")
@@ -72,7 +74,7 @@ class ItemReplay:
     def init(self, template: Any):
         return self._buf.init(template)
 
-    def add(self, state, batch: dict, active: jax.Array | None = None):
+    def add(self, state, batch: Transition, active: jax.Array | None = None):
         if active is None:
             return self._buf.add(state, batch)
         n = jax.tree.leaves(batch)[0].shape[0] if self.add_batch else 1
@@ -106,10 +108,10 @@ def replay_for(train, n_step: int = 1):
 
 @struct.dataclass
 class NStepSample:
-    experience: dict
+    experience: Transition
 
 
-def nstep_transition(seq: dict, gamma: float) -> dict:
+def nstep_transition(seq: Transition, gamma: float) -> Transition:
     """One n-step transition per window of ``seq`` (leaves ``[B, n, ...]``, time order).
 
     Step ``k`` of a window counts when it is valid and no earlier step of the window ended its
@@ -118,27 +120,25 @@ def nstep_transition(seq: dict, gamma: float) -> dict:
     ``next_state`` and ``terminated`` of the last counted step, and ``discount = gamma^m``
     (the TD target is ``reward + discount (1 - terminated) Q(next_state)``).
     """
-    valid, ended = seq["valid"], seq["ended"]
+    valid, ended = seq.valid, seq.ended
     b, n = valid.shape
     before = jnp.concatenate([jnp.ones((b, 1), bool), ~ended[:, :-1]], axis=1)
     counted = jnp.cumprod(valid & before, axis=1).astype(bool)
     m = counted.sum(axis=1)
     powers = gamma ** jnp.arange(n, dtype=jnp.float32)
-    reward = jnp.sum(jnp.where(counted, powers * seq["reward"], 0.0), axis=1)
+    reward = jnp.sum(jnp.where(counted, powers * seq.reward, 0.0), axis=1)
     last = jnp.maximum(m - 1, 0)
 
     def at_last(x):
         idx = last.reshape((b,) + (1,) * (x.ndim - 1))
         return jnp.take_along_axis(x, idx, axis=1)[:, 0]
 
-    out = jax.tree.map(lambda x: x[:, 0], seq)
-    out.update(
-        reward=reward.astype(seq["reward"].dtype),
-        next_state=jax.tree.map(at_last, seq["next_state"]),
-        terminated=at_last(seq["terminated"]),
+    return jax.tree.map(lambda x: x[:, 0], seq).replace(
+        reward=reward.astype(seq.reward.dtype),
+        next_state=jax.tree.map(at_last, seq.next_state),
+        terminated=at_last(seq.terminated),
         discount=(gamma ** m.astype(jnp.float32)),
     )
-    return out
 
 
 class NStepReplay:
@@ -159,7 +159,7 @@ class NStepReplay:
     def init(self, template: Any):
         return self._buf.init(template)
 
-    def add(self, state, batch: dict, active: jax.Array | None = None):
+    def add(self, state, batch: Transition, active: jax.Array | None = None):
         """Append one step of every env; a traced ``active = False`` leaves the buffer as it
         was (see :class:`ItemReplay`)."""
         if active is not None:
@@ -178,6 +178,6 @@ class NStepReplay:
         return NStepSample(experience=nstep_transition(seq, self.gamma))
 
 
-def discount(batch: dict, gamma: float):
+def discount(batch: Transition, gamma: float):
     """The bootstrap discount of a sampled batch: ``gamma`` or its n-step ``discount``."""
-    return batch["discount"] if "discount" in batch else gamma
+    return gamma if batch.discount is None else batch.discount

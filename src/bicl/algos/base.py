@@ -68,6 +68,13 @@ class Algorithm(abc.ABC):
         self.env, self.train = env, train
         self.cfg = cfg if cfg is not None else self.config_cls()
 
+    def on(self, env: Environment) -> Algorithm:
+        """This algorithm over ``env``, an environment with this one's static description and
+        array shapes (another instance of the same task, e.g. one graph of a padded group:
+        ``docs/training.md``). Used inside a traced program, where ``env``'s parameters are
+        data."""
+        return type(self)(env, self.train, self.cfg)
+
     @abc.abstractmethod
     def init(self, key: jax.Array, hp: HParams) -> Any:
         """Initial learner state; must have an int ``episode`` field (episodes so far)."""

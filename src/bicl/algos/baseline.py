@@ -16,7 +16,8 @@ from flax import struct
 
 from bicl.algos.base import Algorithm, HParams
 from bicl.replay import replay_for
-from bicl.training.offpolicy import OffPolicyLoop
+from bicl.training.offpolicy import LoopConfig, OffPolicyLoop
+from bicl.transition import Transition, template
 
 
 @struct.dataclass
@@ -29,31 +30,19 @@ class OffPolicyState:
 class OffPolicyBaseline(Algorithm):
     """A learner with ``init / explore / greedy / update`` acting in the full action space.
 
-    Subclasses build the learner (:meth:`make_learner`) and name the key under which its
-    ``explore`` extra is stored (``extra_key``, what its ``update`` reads) and its losses.
+    Subclasses build the learner (:meth:`make_learner`) and name its losses; its ``explore``
+    extra is stored as the transitions' ``extra``, what its ``update`` reads back.
     """
 
     uses_optimiser = False
-    extra_key: ClassVar[str]
     loss_names: ClassVar[tuple[str, ...]]
 
     def __init__(self, env, train, cfg=None):
         super().__init__(env, train, cfg)
         self.learner = self.make_learner()
-        t = train
-        self.buffer = replay_for(t, self.learner.cfg.n_step)
-        self.loop = OffPolicyLoop(
-            env,
-            t.n_envs,
-            t.gamma,
-            self.buffer,
-            self._act,
-            self._learn,
-            self.loss_names,
-            t.updates_per_step or self.learner.cfg.updates_per_step,
-            t.bootstrap_truncation,
-            self.learner.update_period,
-        )
+        self.buffer = replay_for(train, self.learner.cfg.n_step)
+        config = LoopConfig.of(train, self.learner)
+        self.loop = OffPolicyLoop(env, config, self.buffer, self._act, self._learn, self.loss_names)
 
     @abc.abstractmethod
     def make_learner(self) -> Any:
@@ -61,31 +50,20 @@ class OffPolicyBaseline(Algorithm):
 
     def _act(self, st: OffPolicyState, env_state, key):
         (x, y), extra = self.learner.explore(st.learner, env_state, key, st.episode)
-        return x, y, {self.extra_key: extra}
+        return x, y, extra
 
-    def _learn(self, st: OffPolicyState, batch: dict, key, phase=None):
+    def _learn(self, st: OffPolicyState, batch: Transition, key, phase=None):
         learner, losses = self.learner.update(st.learner, batch, key, phase)
         return st.replace(learner=learner), losses
 
-    def _template(self, learner_state) -> dict:
+    def _template(self, learner_state) -> Transition:
         """A zero transition with the shapes and dtypes the loop stores (initialises the
         buffer); derived from one ``explore`` call so it follows the codec."""
         env = self.env
         s = env.reset(jax.random.PRNGKey(0))
         st = OffPolicyState(learner=learner_state, buffer=None, episode=jnp.zeros((), jnp.int32))
         x, y, extra = self._act(st, s, jax.random.PRNGKey(0))
-        sample = {
-            "state": s,
-            "x": x,
-            "y": y,
-            "reward": jnp.zeros((), jnp.float32),
-            "next_state": s,
-            "terminated": jnp.zeros((), bool),
-            "valid": jnp.zeros((), bool),
-            "ended": jnp.zeros((), bool),
-            **extra,
-        }
-        return jax.tree.map(jnp.zeros_like, sample)
+        return template(env, x, y, extra)
 
     def init(self, key: jax.Array, hp: HParams) -> OffPolicyState:
         learner = self.learner.init(key)

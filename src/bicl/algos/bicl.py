@@ -27,7 +27,8 @@ from bicl.learners.imitation import Imitation, ImitationConfig
 from bicl.learners.qmix import QMIX, MoveCodec, QMIXConfig
 from bicl.replay import replay_for
 from bicl.solvers.lower_level import solve_guards
-from bicl.training.offpolicy import OffPolicyLoop
+from bicl.training.offpolicy import LoopConfig, OffPolicyLoop
+from bicl.transition import Transition, template
 
 
 @struct.dataclass
@@ -58,54 +59,39 @@ class BiCL(Algorithm):
         super().__init__(env, train, cfg)
         if isinstance(env.move_space, ContinuousMoves):
             self.upper = DDPG(env, VelocityCodec(env), self.cfg.ddpg, train.gamma)
-            self.upper_key = "feats"
             self.upper_losses = ("critic_loss", "actor_loss")
         else:
             self.upper = QMIX(env, MoveCodec(env), self.cfg.qmix, train.gamma)
-            self.upper_key = "option"
             self.upper_losses = ("td_loss",)
         self.eta = Imitation(env, self.cfg.imitation)
         self.buffer = replay_for(train, self.upper.cfg.n_step)
 
-    # -- state ------------------------------------------------------------------------------
-    def _sample_transition(self) -> dict:
+    # -- state ----------------------------------------------------------------------------
+    def _template(self, upper) -> Transition:
+        """A zero transition shaped like what the loop stores (from one ``explore`` call)."""
         env = self.env
         s = env.reset(jax.random.PRNGKey(0))
-        x = self._zero_moves()
-        if self.upper_key == "feats":
-            extra = jnp.zeros((env.n_robots, self.upper.codec.feature_dim), jnp.float32)
-        else:
-            extra = jnp.zeros((env.n_robots,), jnp.int32)
-        y = jnp.zeros((env.n_robots,), jnp.int32)
-        return {
-            "state": s,
-            "x": x,
-            "y": y,
-            "reward": jnp.zeros(()),
-            "next_state": s,
-            "terminated": jnp.zeros((), bool),
-            "valid": jnp.zeros((), bool),
-            "ended": jnp.zeros((), bool),
-            self.upper_key: extra,
-        }
-
-    def _zero_moves(self) -> jax.Array:
-        if isinstance(self.env.move_space, ContinuousMoves):
-            return jnp.zeros((self.env.n_robots,), jnp.float32)
-        return jnp.zeros((self.env.n_robots,), jnp.int32)
+        (x, _), extra = self.upper.explore(
+            upper, s, jax.random.PRNGKey(0), jnp.zeros((), jnp.int32)
+        )
+        return template(env, x, jnp.zeros((env.n_robots,), jnp.int32), extra)
 
     def init(self, key: jax.Array, hp: HParams) -> BiCLState:
         ku, ke = jax.random.split(key)
+        upper = self.upper.init(ku)
         return BiCLState(
-            upper=self.upper.init(ku),
+            upper=upper,
             eta=self.eta.init(ke),
-            buffer=self.buffer.init(self._sample_transition()),
+            buffer=self.buffer.init(self._template(upper)),
             episode=jnp.zeros((), jnp.int32),
         )
 
     def parameters(self, state: BiCLState) -> Any:
         up = state.upper
-        upper = {"actor": up.actor, "critic": up.critic} if self.upper_key == "feats" else up.params
+        if isinstance(self.upper, DDPG):
+            upper = {"actor": up.actor, "critic": up.critic}
+        else:
+            upper = up.params
         return {"upper": upper, "eta": state.eta.params}
 
     # -- acting -----------------------------------------------------------------------------
@@ -122,29 +108,16 @@ class BiCL(Algorithm):
         def act(st, env_state, k):
             (x, _), extra = self.upper.explore(st.upper, env_state, k, st.episode)
             y = self._lower_level(st, hp, env_state, x)
-            return x, y, {self.upper_key: extra}
+            return x, y, extra
 
         def learn(st, batch, k, phase):
             upper, losses = self.upper.update(st.upper, batch, k, phase)
-            eta, eta_loss = self.eta.update(
-                st.eta, batch["state"], batch["x"], batch["y"], batch["valid"]
-            )
+            eta, eta_loss = self.eta.update(st.eta, batch.state, batch.x, batch.y, batch.valid)
             return st.replace(upper=upper, eta=eta), {**losses, "imitation_loss": eta_loss}
 
-        t = self.train
         names = self.upper_losses + ("imitation_loss",)
-        return OffPolicyLoop(
-            self.env,
-            t.n_envs,
-            t.gamma,
-            self.buffer,
-            act,
-            learn,
-            names,
-            t.updates_per_step or self.upper.cfg.updates_per_step,
-            t.bootstrap_truncation,
-            self.upper.update_period,
-        )
+        config = LoopConfig.of(self.train, self.upper)
+        return OffPolicyLoop(self.env, config, self.buffer, act, learn, names)
 
     def iteration(self, state: BiCLState, hp: HParams, key: jax.Array, axis_name=None):
         new, metrics = self._loop(hp)(state, key, axis_name)

@@ -39,7 +39,6 @@ class MADDPG(OffPolicyBaseline):
 
     name = "maddpg"
     config_cls = MADDPGConfig
-    extra_key = "feats"
     loss_names = ("critic_loss", "actor_loss")
 
     def make_learner(self) -> DDPG:

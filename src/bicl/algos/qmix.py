@@ -27,11 +27,13 @@ class QMIXBaselineConfig:
 
 
 class QMIXBaseline(OffPolicyBaseline):
-    """Per-robot utilities over move x guard + monotonic mixer, epsilon-greedy over valid pairs."""
+    """The QMIX baseline algorithm (``--algo qmix``): per-robot utilities over move x guard +
+    monotonic mixer, epsilon-greedy over valid pairs. Named apart from the learner it trains,
+    :class:`bicl.learners.qmix.QMIX` (which Bi-CL's graph upper level uses too), as MADDPG and
+    MAPPO are apart from ``DDPG`` and ``PPO``."""
 
     name = "qmix"
     config_cls = QMIXBaselineConfig
-    extra_key = "option"
     loss_names = ("td_loss",)
 
     def make_learner(self) -> QMIX:

@@ -8,6 +8,7 @@ Both sides run the identical learner code (``OffPolicyLoop``); only the loop dri
 from __future__ import annotations
 
 import time
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -86,11 +87,12 @@ def step_flops(loop: OffPolicyLoop, state, key) -> dict:
     """FLOPs of one lock-step step of ``loop`` at ``state`` (past warm-up): ``act`` for every env
     plus ``updates_per_step`` learner updates, each phase of the update cycle counted once and
     averaged. The env step and the replay add (element-wise, well under 1%) are left out."""
-    env, n = loop.env, loop.n_envs
+    env, cfg = loop.env, loop.config
+    n = cfg.n_envs
     storage = state.buffer
     lean = state.replace(buffer=None)
     batch = loop.buffer.sample(storage, key).experience
-    period = loop.update_period if loop.updates_per_step % loop.update_period == 0 else 1
+    period = cfg.update_period if cfg.updates_per_step % cfg.update_period == 0 else 1
     phases = list(range(period)) if period > 1 else [None]
     per_update = sum(
         program_flops(lambda st, b, k, ph=ph: loop.learn(st, b, k, ph), lean, batch, key)
@@ -104,7 +106,7 @@ def step_flops(loop: OffPolicyLoop, state, key) -> dict:
         states,
         key,
     )
-    return {"update": per_update, "act": act, "per_step": act + loop.updates_per_step * per_update}
+    return {"update": per_update, "act": act, "per_step": act + cfg.updates_per_step * per_update}
 
 
 def matmul_rate(size: int = 1024, reps: int = 10) -> float:
@@ -124,14 +126,26 @@ def matmul_rate(size: int = 1024, reps: int = 10) -> float:
 
 
 def timed_training(
-    env: Environment, hps: list[HParams], episodes: int, eval_every: int, seed: int = 0
+    env: Environment,
+    hps: list[HParams],
+    episodes: int,
+    eval_every: int,
+    seed: int = 0,
+    envs: Any = None,
+    repeat_keys: int = 1,
+    **train_fields: Any,
 ):
-    """Bi-CL with default settings on ``env``, one run per entry of ``hps``, trained for
-    ``episodes`` by the trainer's chunk program: ``(algo, runs, compile_s, train_s, metrics)``
-    with the compile time apart from the training time."""
-    algo = BiCL(env, TrainConfig(episodes=episodes, eval_every=eval_every))
+    """Bi-CL with default settings (or the ``TrainConfig`` fields ``train_fields``) on ``env``,
+    one run per entry of ``hps``, trained for ``episodes`` by the trainer's chunk program:
+    ``(algo, runs, compile_s, train_s, metrics)`` with the compile time apart from the training
+    time. ``envs`` (``trainer.stack_envs``): each run's own instance of ``env``'s task, ``env``
+    then being one of them. ``repeat_keys = k``: the runs are ``k`` blocks that share their
+    seeds (block ``j``'s run ``i`` has run ``i``'s key), like the instances of a group."""
+    train = TrainConfig(episodes=episodes, eval_every=eval_every, **train_fields)
+    algo = BiCL(env, train)
     stacked = stack_hparams(hps)
-    runs = init_runs(algo, jax.random.split(jax.random.PRNGKey(seed), len(hps)), stacked)
+    keys = jax.random.split(jax.random.PRNGKey(seed), len(hps) // repeat_keys)
+    runs = init_runs(algo, jnp.concatenate([keys] * repeat_keys), stacked, envs)
     t0 = time.perf_counter()
     chunk = make_chunk(algo, eval_every // algo.train.n_envs)
     compiled = chunk.lower(runs, stacked).compile()

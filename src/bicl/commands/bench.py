@@ -1,6 +1,6 @@
 """``bicl bench TARGET``: throughput benchmarks.
 
-Each target is one entry of ``TARGETS``: ``name -> Target(help, default_env, add_arguments, run,
+Each target is one entry of ``TARGETS``: ``name -> Benchmark(help, default_env, add_arguments, run,
 rows)``. ``run(env, args) -> dict`` measures, ``rows(result) -> [(label, value), ...]`` formats
 the table; ``--json`` prints the dict as one line. A new target (``train``, a team-size scaling
 table for the solver, ...) is one more entry.
@@ -17,7 +17,7 @@ from bicl.commands.common import add_set_argument, make_env_from_args
 
 
 @dataclass(frozen=True)
-class Target:
+class Benchmark:
     """One ``bicl bench`` target."""
 
     help: str
@@ -166,9 +166,7 @@ def _train_rows(r: dict) -> list[tuple[str, str]]:
 def _sweep_args(p) -> None:
     p.add_argument("--episodes", type=int, default=400, help="episodes per run (400)")
     p.add_argument("--seeds", type=int, default=3, help="seeds per c (3)")
-    p.add_argument(
-        "--c", type=float, nargs="+", default=[0.0, 1.0, 5.0, 10.0, 50.0], help="c grid"
-    )
+    p.add_argument("--c", type=float, nargs="+", default=[0.0, 1.0, 5.0, 10.0, 50.0], help="c grid")
 
 
 def _sweep_run(env, args) -> dict:
@@ -195,36 +193,78 @@ def _sweep_rows(r: dict) -> list[tuple[str, str]]:
     ]
 
 
-TARGETS: dict[str, Target] = {
-    "env": Target(
+def _group_args(p) -> None:
+    p.add_argument("--graphs", type=int, default=15, help="frozen graphs 0..G-1 (15)")
+    p.add_argument("--seeds", type=int, default=1, help="seeds per graph (1)")
+    p.add_argument("--episodes", type=int, default=200, help="episodes per run (200)")
+
+
+def _group_run(env, args) -> dict:
+    from bicl.bench.group import bench_group
+    from bicl.errors import BiclError
+
+    parts = args.env.split("/")
+    if len(parts) != 3 or parts[0] != "graph" or not parts[2].isdigit():
+        raise BiclError(f"--env must be a frozen graph graph/CONFIG/I, got {args.env!r}")
+    if not 1 <= args.graphs <= 15 or args.seeds < 1:
+        raise BiclError("--graphs must be in [1, 15] and --seeds >= 1")
+    if args.episodes < 200 or args.episodes % 200:
+        raise BiclError(f"--episodes must be a positive multiple of 200, got {args.episodes}")
+    return bench_group(parts[1], args.graphs, args.seeds, args.episodes)
+
+
+def _group_rows(r: dict) -> list[tuple[str, str]]:
+    runs = f"{r['graphs']} graphs x {r['seeds']} seeds, {r['episodes']} episodes"
+    return [
+        (
+            f"one program for {runs} (compile + train)",
+            f"{r['group_compile_s']:.1f} + {r['group_train_s']:.1f} s",
+        ),
+        (
+            "one program per graph (compiles + trains)",
+            f"{r['separate_compile_s']:.1f} + {r['separate_train_s']:.1f} s",
+        ),
+        ("group_ratio (one program / one per graph)", f"{r['group_ratio']:.2f}"),
+    ]
+
+
+TARGETS: dict[str, Benchmark] = {
+    "env": Benchmark(
         "steps/s of the batched jitted env vs a plain Python/NumPy Gymnasium-style env",
         "route/N4_M4",
         _env_args,
         _env_run,
         _env_rows,
     ),
-    "solver": Target(
+    "solver": Benchmark(
         "solves/s of the exact lower-level solver vs plain enumeration of all joint guards",
         "route/N5_M4",
         _solver_args,
         _solver_run,
         _solver_rows,
     ),
-    "train": Target(
+    "train": Benchmark(
         "episodes/s of compiled Bi-CL training vs the same learner driven per step from Python",
         "route/N4_M4",
         _train_args,
         _train_run,
         _train_rows,
     ),
-    "sweep": Target(
+    "sweep": Benchmark(
         "an R-run sweep (c grid x seeds) against one run alone: sweep_ratio, projected walls",
         "route/N4_M4",
         _sweep_args,
         _sweep_run,
         _sweep_rows,
     ),
-    "solver-scaling": Target(
+    "group": Benchmark(
+        "a configuration's frozen graphs in one program (graphs as data) vs one per graph",
+        "graph/dense_3_10/0",
+        _group_args,
+        _group_run,
+        _group_rows,
+    ),
+    "solver-scaling": Benchmark(
         "approximate vs exact lower level by team size: solves/s and gap to exact",
         "route/N20_M6",
         _scaling_args,

@@ -3,35 +3,40 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from typing import Any
 
 from bicl.envs.protocol import Environment
 from bicl.errors import BiclError
 
 
-def parse_overrides(items: list[str] | None) -> dict[str, Any]:
-    """Parse ``["key=value", ...]`` into a dict; values are JSON when they parse, else strings.
-
-    ``v_max=2`` gives ``2``, ``zones=[[1,2,3,4]]`` a nested list, ``name=abc`` the string
-    ``"abc"``. A missing ``=``, an empty or non-identifier key, or a repeated key is a
-    ``BiclError``.
-    """
+def parse_key_values(
+    items: list[str] | None, flag: str, valid: Callable[[str], bool], what: str
+) -> dict[str, Any]:
+    """Parse ``["key=value", ...]`` given with ``flag`` into a dict; values are JSON when they
+    parse, else strings (``v_max=2`` gives ``2``, ``zones=[[1,2,3,4]]`` a nested list,
+    ``name=abc`` the string ``"abc"``). A missing ``=``, a key ``valid`` refuses (``what``
+    says what it must be) or a repeated key is a ``BiclError``."""
     out: dict[str, Any] = {}
     for item in items or []:
         key, sep, raw = item.partition("=")
         key = key.strip()
         if not sep:
-            raise BiclError(f"--set expects key=value, got {item!r}")
-        if not key.isidentifier():
-            raise BiclError(f"--set key must be a parameter name, got {key!r} in {item!r}")
+            raise BiclError(f"{flag} expects key=value, got {item!r}")
+        if not valid(key):
+            raise BiclError(f"{flag} key must be {what}, got {key!r} in {item!r}")
         if key in out:
-            raise BiclError(f"--set {key} given twice")
+            raise BiclError(f"{flag} {key} given twice")
         try:
-            value = json.loads(raw)
+            out[key] = json.loads(raw)
         except json.JSONDecodeError:
-            value = raw
-        out[key] = value
+            out[key] = raw
     return out
+
+
+def parse_overrides(items: list[str] | None) -> dict[str, Any]:
+    """Parse ``--set key=value`` items (environment parameters: :func:`parse_key_values`)."""
+    return parse_key_values(items, "--set", str.isidentifier, "a parameter name")
 
 
 def make_env_from_args(name: str, sets: list[str] | None) -> Environment:

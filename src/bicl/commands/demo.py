@@ -7,12 +7,10 @@ DIR, with ``summary.json`` holding every number. DIR must be empty or new unless
 
 from __future__ import annotations
 
-import json
-import os
-import tempfile
 from pathlib import Path
 
 from bicl.errors import BiclError
+from bicl.files import atomic_write_json, check_out_dir
 
 
 def add_parser(subparsers) -> None:
@@ -33,24 +31,6 @@ def add_parser(subparsers) -> None:
 def picture_name(env_name: str) -> str:
     """``route/N5_M4*`` -> ``route_N5_M4s.png`` (shell- and URL-friendly)."""
     return env_name.replace("/", "_").replace("*", "s") + ".png"
-
-
-def check_out_dir(out: str, force: bool) -> Path:
-    """Refuse a non-empty (or non-directory) ``out`` unless ``force``; creates nothing."""
-    path = Path(out)
-    if path.exists() and not path.is_dir():
-        raise BiclError(f"--out {out} exists and is not a directory")
-    if path.is_dir() and any(path.iterdir()) and not force:
-        raise BiclError(f"--out {out} is not empty; pass --force to write into it")
-    return path
-
-
-def _write_json_atomic(path: Path, data) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".json")
-    with os.fdopen(fd, "w") as f:
-        json.dump(data, f, indent=2)
-        f.write("\n")
-    os.replace(tmp, path)
 
 
 def run(args) -> int:
@@ -115,7 +95,7 @@ def run(args) -> int:
             "joint_guards_per_state": combos,
             "picture": picture.name,
         }
-    _write_json_atomic(out / "summary.json", summary)
+    atomic_write_json(out / "summary.json", summary)
 
     table = Table(title=f"bicl demo summary ({args.episodes} episodes per team)")
     for col in ("preset", "naive", "random", "solver solves/s"):

@@ -12,12 +12,11 @@ last good checkpoint is kept); 130 interrupted (a checkpoint was saved; resume i
 
 from __future__ import annotations
 
-import json
 import re
 import sys
 from typing import Any
 
-from bicl.commands.common import add_set_argument, console, parse_overrides
+from bicl.commands.common import add_set_argument, console, parse_key_values, parse_overrides
 from bicl.errors import BiclError
 from bicl.training.config import c_grid
 from bicl.training.report import rich_table
@@ -29,21 +28,7 @@ _DOTTED = re.compile(r"^[A-Za-z_]\w*(\.[A-Za-z_]\w*)*$")
 def parse_config(items: list[str] | None) -> dict[str, Any]:
     """Parse ``--config key=value`` items; keys may be dotted (``ddpg.actor_lr``), values are
     JSON when they parse, else strings. Malformed or repeated keys are a ``BiclError``."""
-    out: dict[str, Any] = {}
-    for item in items or []:
-        key, sep, raw = item.partition("=")
-        key = key.strip()
-        if not sep:
-            raise BiclError(f"--config expects key=value, got {item!r}")
-        if not _DOTTED.match(key):
-            raise BiclError(f"--config key must be a (dotted) name, got {key!r} in {item!r}")
-        if key in out:
-            raise BiclError(f"--config {key} given twice")
-        try:
-            out[key] = json.loads(raw)
-        except json.JSONDecodeError:
-            out[key] = raw
-    return out
+    return parse_key_values(items, "--config", lambda k: bool(_DOTTED.match(k)), "a (dotted) name")
 
 
 def add_parser(subparsers) -> None:

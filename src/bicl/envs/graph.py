@@ -45,6 +45,7 @@ from flax import struct
 from bicl.envs.params import INT32_MAX, bool_matrix, int_table, integer, matrix, number
 from bicl.envs.protocol import DiscreteMoves, Environment, ExactSpace
 from bicl.errors import InvalidParamError, UnknownEnvError
+from bicl.files import atomic_write_text
 
 
 class GraphFormatError(InvalidParamError):
@@ -284,12 +285,38 @@ class GraphEnv(Environment):
         """:class:`RelevantGuardsGraph` over the same parameters (a subclass keeps its own)."""
         return RelevantGuardsGraph(params=self.params) if type(self) is GraphEnv else self
 
+    def padded_to(self, group) -> GraphEnv:
+        """This graph with as many edges and as large a guard bound as the largest of
+        ``group`` (graphs with one node count, team and horizon): the extra edges join no
+        nodes (no move uses them) and no node can guard them, so dynamics, rewards and every
+        mask's true entries are unchanged; only the guard axis grows."""
+        n_edges = max(g.n_edges for g in group)
+        bound = max(g.params.guard_bound for g in group)
+        p, extra = self.params, n_edges - self.n_edges
+        if extra == 0 and bound == p.guard_bound:
+            return self
+        padded = p.replace(
+            n_edges=n_edges,
+            guard_bound=bound,
+            edges=jnp.concatenate([p.edges, jnp.zeros((extra, 2), p.edges.dtype)]),
+            edge_cost=jnp.concatenate([p.edge_cost, jnp.ones((extra,), p.edge_cost.dtype)]),
+            guardable=jnp.concatenate([p.guardable, jnp.zeros((self.n_nodes, extra), bool)], 1),
+        )
+        return self.replace(params=padded)
+
     def plot_execution(self, rollout, path, title: str) -> str:
         """The robots on the graph, step by step (``bicl.plots``)."""
         from bicl.plots import plot_graph_execution
 
         plot_graph_execution(self, rollout, path, title=title)
         return "Decentralised graph execution"
+
+    def reference_env(self, seed: int = 0):
+        """:class:`bicl.bench.graph_reference.NumpyGraphEnv` built from this graph's
+        description (:func:`graph_to_dict`)."""
+        from bicl.bench.graph_reference import NumpyGraphEnv  # lazy: it imports this module
+
+        return NumpyGraphEnv(self, seed=seed)
 
 
 class RelevantGuardsGraph(GraphEnv):
@@ -310,6 +337,10 @@ class RelevantGuardsGraph(GraphEnv):
         on = edge[None, :] == jnp.arange(self.n_edges)[:, None]  # [E, n]: robot i traverses e
         others = jnp.sum(on, axis=1)[None, :] - on.T  # [k, E]: robots other than k on e
         return mask.at[:, 1:].set(mask[:, 1:] & (others > 0))
+
+    def reference_env(self, seed: int = 0):
+        """None: the NumPy reference steps the plain graph task, whose guards differ."""
+        return None
 
 
 # --------------------------------------------------------------------------------------------
@@ -584,10 +615,7 @@ def dumps_graph(spec: dict[str, Any]) -> str:
 def save_graph(env_or_spec: GraphEnv | dict[str, Any], path: str | os.PathLike) -> None:
     """Write an environment (or a description dict) as a graph JSON file, atomically."""
     spec = graph_to_dict(env_or_spec) if isinstance(env_or_spec, GraphEnv) else env_or_spec
-    tmp = f"{os.fspath(path)}.tmp{os.getpid()}"
-    with open(tmp, "w", encoding="utf-8") as fh:
-        fh.write(dumps_graph(spec))
-    os.replace(tmp, path)
+    atomic_write_text(path, dumps_graph(spec))
 
 
 # --------------------------------------------------------------------------------------------

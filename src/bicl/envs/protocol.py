@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import abc
 import dataclasses
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import jax
@@ -203,6 +203,22 @@ class Environment(struct.PyTreeNode, abc.ABC):
     def plot_execution(self, rollout: Any, path: Any, title: str) -> str | None:
         """Draw one decentralised episode (an ``evaluation.Rollout``) to the image ``path``
         and return the report's heading for it, or None (the default): no drawing."""
+        return None
+
+    def padded_to(self, group: Sequence[Environment]) -> Environment:
+        """This instance brought to the common array shapes of ``group`` (instances of the same
+        task, this one among them) without changing its dynamics or rewards, so the group's
+        runs can share one program (``docs/training.md``). Default: unchanged, so a group
+        shares a program only when its instances already agree in every shape."""
+        del group
+        return self
+
+    def reference_env(self, seed: int = 0) -> Any | None:
+        """The same task as a plain Python/NumPy Gymnasium env (one environment, Python loops
+        over robots), the reference side of ``bicl bench env`` (`docs/protocol.md`): its
+        ``reset()`` and ``step((moves, guards))`` follow the Gymnasium API and its
+        ``random_action(rng)`` draws actions as the benchmark's batched side does; or None (the
+        default): no reference, so no env benchmark."""
         return None
 
     def shaping(self, state: Any, next_state: Any, gamma: float) -> jax.Array:

@@ -8,6 +8,7 @@ a user task ``path/to/file.py:factory`` / ``package.module:factory``: ``factory(
 
 from __future__ import annotations
 
+import fnmatch
 import hashlib
 import importlib
 import importlib.util
@@ -34,6 +35,20 @@ def list_envs() -> list[str]:
     """Every named environment that ``make`` accepts."""
     _load_builtin()
     return [name for lister in _LISTERS.values() for name in lister()]
+
+
+def expand(name: str) -> list[str]:
+    """The environment names a name stands for: itself, or for a pattern with ``*``
+    (``graph/dense_3_10/*``) every named environment it matches, in :func:`list_envs` order.
+    A pattern that matches nothing is an ``UnknownEnvError``."""
+    if not isinstance(name, str) or "*" not in name:
+        return [name]
+    matched = [n for n in list_envs() if fnmatch.fnmatchcase(n, name)]
+    if not matched:
+        raise UnknownEnvError(
+            f"no environment matches {name!r}; e.g. graph/dense_3_10/* (one configuration's graphs)"
+        )
+    return matched
 
 
 def make(name: str, **overrides: Any) -> Environment:

@@ -1,9 +1,14 @@
 """MADDPG machinery: independent deterministic actors ``pi^i(o^i)`` and one centralised critic
 ``Q(s, a)`` over the global state and every robot's action features, with target networks.
 
+By default the learner is **TD3** (Fujimoto et al., 2018) inside that MADDPG structure: twin
+critics whose minimum is the TD target and delayed actor / target updates
+(``DDPGConfig.twin_critic = True``, ``policy_delay = 2``); ``twin_critic = False`` and
+``policy_delay = 1`` give plain DDPG. The class keeps the name :class:`DDPG`.
+
 What an "action" is comes from a codec, so the same learner is Bi-CL's route upper level
 (action = velocity only, :class:`VelocityCodec`) and the MADDPG baseline (velocity + a
-Gumbel-softmax guard, a codec defined with that baseline).
+Gumbel-softmax guard: :class:`bicl.learners.codecs.GumbelGuardCodec`).
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ from flax import struct
 from bicl.envs.protocol import ContinuousMoves, Environment
 from bicl.networks import MLP, PerRobot, soft_update
 from bicl.replay import discount
+from bicl.transition import Transition
 
 
 class DDPGCodec(Protocol):
@@ -110,7 +116,9 @@ class DDPGState:
 
 
 class DDPG:
-    """Actors + centralised critic over ``codec`` actions."""
+    """Actors + centralised critic over ``codec`` actions: TD3 by default (twin critics,
+    delayed policy updates; see the module docstring), plain DDPG with ``twin_critic = False``
+    and ``policy_delay = 1``."""
 
     def __init__(self, env: Environment, codec: DDPGCodec, cfg: DDPGConfig, gamma: float):
         self.env, self.codec, self.cfg, self.gamma = env, codec, cfg, gamma
@@ -183,10 +191,10 @@ class DDPG:
         """Updates per actor step (the loop groups updates by this cycle)."""
         return max(self.cfg.policy_delay, 1)
 
-    def update(self, ds: DDPGState, batch: dict, key: jax.Array, phase: int | None = None):
-        """One critic step and (every ``policy_delay``-th update) one actor step on a batch
-        with keys ``state, feats, reward, next_state, terminated, valid``. Returns the new
-        state and losses.
+    def update(self, ds: DDPGState, batch: Transition, key: jax.Array, phase: int | None = None):
+        """One critic step and (every ``policy_delay``-th update) one actor step on a batch of
+        transitions whose ``extra`` is the codec's action features (what :meth:`explore`
+        returned). Returns the new state and losses.
 
         ``phase`` (static, ``updates mod policy_delay`` when the caller knows it) lets the
         update skip the actor's work on the updates where it would be discarded; ``None``
@@ -196,32 +204,30 @@ class DDPG:
         ``policy_delay`` on actor steps and 0 otherwise, so its mean over a cycle is the mean
         actor loss."""
         env = self.env
-        w = batch["valid"].astype(jnp.float32)
+        w = batch.valid.astype(jnp.float32)
         norm = jnp.maximum(w.sum(), 1.0)
         B = w.shape[0]
         k_next, k_pol = jax.random.split(key)
 
         # observations state by state, then every actor once over the batch ([B, n, ...])
-        raw_next = self.actor.apply(ds.actor_target, jax.vmap(env.observe)(batch["next_state"]))
+        raw_next = self.actor.apply(ds.actor_target, jax.vmap(env.observe)(batch.next_state))
         nf = jax.vmap(lambda s, r, k: self.codec.features(env, s, r, k))(
-            batch["next_state"], raw_next, jax.random.split(k_next, B)
+            batch.next_state, raw_next, jax.random.split(k_next, B)
         )
-        q_next = jax.vmap(lambda s, f: self.qs(ds.critic_target, s, f).min())(
-            batch["next_state"], nf
-        )
-        not_term = 1.0 - batch["terminated"].astype(jnp.float32)
+        q_next = jax.vmap(lambda s, f: self.qs(ds.critic_target, s, f).min())(batch.next_state, nf)
+        not_term = 1.0 - batch.terminated.astype(jnp.float32)
         gamma = discount(batch, self.gamma)
-        target = jax.lax.stop_gradient(batch["reward"] + gamma * not_term * q_next)
+        target = jax.lax.stop_gradient(batch.reward + gamma * not_term * q_next)
 
         def critic_loss(cp):
-            q = jax.vmap(lambda s, f: self.qs(cp, s, f))(batch["state"], batch["feats"])
+            q = jax.vmap(lambda s, f: self.qs(cp, s, f))(batch.state, batch.extra)
             return jnp.sum(w[:, None] * (q - target[:, None]) ** 2) / norm
 
         c_loss, c_grad = jax.value_and_grad(critic_loss)(ds.critic)
         c_upd, c_opt = self.critic_tx.update(c_grad, ds.critic_opt, ds.critic)
         critic = optax.apply_updates(ds.critic, c_upd)
 
-        obs = jax.vmap(env.observe)(batch["state"])  # [B, n, obs_dim]: no parameters in it
+        obs = jax.vmap(env.observe)(batch.state)  # [B, n, obs_dim]: no parameters in it
 
         def actor_loss(ap):
             raw = self.actor.apply(ap, obs)  # [B, n, raw_dim]
@@ -229,7 +235,7 @@ class DDPG:
             def one(s, r, k):
                 return self.q(critic, s, self.codec.features(env, s, r, k)), jnp.mean(r**2)
 
-            q, reg = jax.vmap(one)(batch["state"], raw, jax.random.split(k_pol, B))
+            q, reg = jax.vmap(one)(batch.state, raw, jax.random.split(k_pol, B))
             return (-jnp.sum(w * q) + self.cfg.preact_reg * jnp.sum(w * reg)) / norm
 
         period = self.update_period

@@ -20,6 +20,7 @@ from flax import struct
 from bicl.envs.protocol import Environment
 from bicl.learners.features import critic_state, on_off_auto
 from bicl.networks import MLP, PerRobot
+from bicl.transition import Transition
 
 
 class PPOCodec(Protocol):
@@ -67,6 +68,14 @@ class PPOConfig:
     # where a time input lets level and slope trade off and the value diverged (route: value
     # loss 1e6 after 2000 episodes)
     value_time: str = struct.field(pytree_node=False, default="auto")
+
+
+@struct.dataclass
+class Sampled:
+    """What :meth:`PPO.sample` records of an action: the codec's record and its log-prob."""
+
+    record: Any
+    logp: jax.Array
 
 
 @struct.dataclass
@@ -155,7 +164,7 @@ class PPO:
         return self.critic.apply(critic_params, critic_state(self.env, state, self.value_time))[0]
 
     def sample(self, ps: PPOState, state, key, noise_key=None):
-        """Exploratory action of one env state: ``((x, y), {"record", "logp"})``.
+        """Exploratory action of one env state: ``((x, y), Sampled(record, logp))``.
 
         ``noise_key`` (see ``PPOConfig.noise_period``) draws the Gaussian noise; the ratio
         still uses the per-step marginal ``N(mu(o), sigma)``, as gSDE does (Raffin et al., 2022).
@@ -163,21 +172,21 @@ class PPO:
         raw = self.raw(ps.actor, state)
         action, record = self.codec.sample(self.env, state, raw, key, noise_key)
         logp, _ = self.codec.log_prob(self.env, state, raw, record)
-        return action, {"record": record, "logp": logp}
+        return action, Sampled(record=record, logp=logp)
 
     def greedy(self, ps: PPOState, state):
         return self.codec.greedy(self.env, state, self.raw(ps.actor, state))
 
-    def advantages(self, ps: PPOState, traj: dict):
+    def advantages(self, ps: PPOState, traj: Transition):
         """GAE advantages and value targets [T, E] of a time-major trajectory."""
         values = jax.vmap(jax.vmap(lambda s: self.value(ps.critic, s)))
         return gae(
-            traj["reward"],
-            values(traj["state"]),
-            values(traj["next_state"]),
-            traj["terminated"],
-            traj["ended"],
-            traj["active"],
+            traj.reward,
+            values(traj.state),
+            values(traj.next_state),
+            traj.terminated,
+            traj.ended,
+            traj.valid,
             self.gamma,
             self.cfg.gae_lambda,
         )
@@ -201,22 +210,22 @@ class PPO:
         value_loss = jnp.sum(w * (v - mb["target"]) ** 2) / wn
         return policy_loss, entropy, value_loss
 
-    def update(self, ps: PPOState, traj: dict, key: jax.Array):
+    def update(self, ps: PPOState, traj: Transition, key: jax.Array):
         """``epochs x minibatches`` clipped-surrogate and value steps on one batch of episodes
-        (time-major dict with ``state, next_state, reward, terminated, ended, active`` and the
-        ``sample`` extras ``record, logp``). Returns the new state and mean losses."""
+        (a time-major :class:`~bicl.transition.Transition` whose ``extra`` is what
+        :meth:`sample` returned). Returns the new state and mean losses."""
         c = self.cfg
         adv, target = self.advantages(ps, traj)
-        w = traj["active"].astype(jnp.float32)
+        w = traj.valid.astype(jnp.float32)
         if c.normalise_advantages:
             n_act = jnp.maximum(w.sum(), 1.0)
             mean = jnp.sum(w * adv) / n_act
             std = jnp.sqrt(jnp.sum(w * (adv - mean) ** 2) / n_act)
             adv = (adv - mean) / (std + 1e-8)
         data = {
-            "state": traj["state"],
-            "record": traj["record"],
-            "logp": traj["logp"],
+            "state": traj.state,
+            "record": traj.extra.record,
+            "logp": traj.extra.logp,
             "adv": adv,
             "target": target,
             "w": w,

@@ -2,8 +2,10 @@
 monotonic mixer over the global state, with target networks and epsilon-greedy exploration.
 
 The action set comes from a codec, so the same learner is Bi-CL's graph upper level (actions =
-moves only, :class:`MoveCodec`) and the QMIX baseline (actions = move x guard, defined with that
-baseline).
+moves only, :class:`MoveCodec`) and the QMIX baseline (actions = move x guard:
+:class:`bicl.learners.codecs.ProductCodec`). This module is the learner only; the QMIX
+*baseline* algorithm that trains it on the full action space is
+:class:`bicl.algos.qmix.QMIXBaseline` (registered as ``qmix``).
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from bicl.envs.protocol import ContinuousMoves, DiscreteMoves, Environment
 from bicl.learners.features import on_off_auto
 from bicl.networks import MLP, PerRobot, QMixer, masked_logits, soft_update
 from bicl.replay import discount
+from bicl.transition import Transition
 
 
 class QMIXCodec(Protocol):
@@ -79,7 +82,8 @@ class QMIXState:
 
 
 class QMIX:
-    """Per-robot utilities + monotonic mixer over ``codec`` actions."""
+    """Per-robot utilities + monotonic mixer over ``codec`` actions: the learner, shared by
+    Bi-CL's graph upper level and :class:`bicl.algos.qmix.QMIXBaseline`."""
 
     def __init__(self, env: Environment, codec: QMIXCodec, cfg: QMIXConfig, gamma: float):
         self.env, self.codec, self.cfg, self.gamma = env, codec, cfg, gamma
@@ -133,11 +137,11 @@ class QMIX:
     #: updates form no cycle (see OffPolicyLoop)
     update_period = 1
 
-    def update(self, qs: QMIXState, batch: dict, key: jax.Array, phase: int | None = None):
-        """One TD step (double-Q targets) on a batch with keys ``state, option, reward,
-        next_state, terminated, valid`` (and ``discount`` from an n-step buffer)."""
+    def update(self, qs: QMIXState, batch: Transition, key: jax.Array, phase: int | None = None):
+        """One TD step (double-Q targets) on a batch of transitions whose ``extra`` is the
+        option indices :meth:`explore` returned (``discount`` set by an n-step buffer)."""
         env = self.env
-        w = batch["valid"].astype(jnp.float32)
+        w = batch.valid.astype(jnp.float32)
         norm = jnp.maximum(w.sum(), 1.0)
 
         def inputs(states):  # env features state by state: [B, n, obs], [B, n, A], [B, state]
@@ -152,16 +156,16 @@ class QMIX:
             chosen = jnp.take_along_axis(u, a[..., None], axis=-1)[..., 0]
             return jax.vmap(lambda c, v: self.mixer.apply(params["mixer"], c, v))(chosen, sv)
 
-        now, nxt = inputs(batch["state"]), inputs(batch["next_state"])
+        now, nxt = inputs(batch.state), inputs(batch.next_state)
         u_next = masked_logits(self.agent.apply(qs.params["agent"], nxt[0]), nxt[1])
         next_a = jnp.argmax(u_next, axis=-1).astype(jnp.int32)
         q_next = q_tot(qs.target, nxt, next_a)
-        not_term = 1.0 - batch["terminated"].astype(jnp.float32)
+        not_term = 1.0 - batch.terminated.astype(jnp.float32)
         gamma = discount(batch, self.gamma)
-        target = jax.lax.stop_gradient(batch["reward"] + gamma * not_term * q_next)
+        target = jax.lax.stop_gradient(batch.reward + gamma * not_term * q_next)
 
         def loss_fn(p):
-            q = q_tot(p, now, batch["option"])
+            q = q_tot(p, now, batch.extra)
             return jnp.sum(w * (q - target) ** 2) / norm
 
         loss, grads = jax.value_and_grad(loss_fn)(qs.params)

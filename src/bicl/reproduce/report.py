@@ -184,7 +184,7 @@ def _projection_lines(results: Mapping[str, Results], settings: Settings) -> lis
     ]
 
 
-def report_markdown(
+def grid_report_markdown(
     results: Mapping[str, Results], settings: Settings, out: Path, run_info: dict | None
 ) -> str:
     """The text of ``REPORT.md`` from the per-target results (see :func:`build_report`)."""
@@ -263,5 +263,7 @@ def build_report(
         write_rows(folder, "cells", rows, CELL_COLUMNS, as_json=True)
         atomic_write_json(folder / "marl_eval.json", marl_eval_export(datas))
         t.write(res, folder)
-    path = atomic_write_text(out / "REPORT.md", report_markdown(results, settings, out, run_info))
+    path = atomic_write_text(
+        out / "REPORT.md", grid_report_markdown(results, settings, out, run_info)
+    )
     return {**results, "REPORT.md": path}

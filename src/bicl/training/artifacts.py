@@ -71,8 +71,8 @@ def _plots(plan: Plan, progs: Programs, out: Path, runs: Any, history: list[dict
         episodes,
         rl,
         t,
-        # one colour per c; a baseline's runs are one group (the legend shows it as c=0)
-        [r.get("c", 0.0) for r in info],
+        # one colour per c; a baseline's runs are one group, named after the algorithm
+        [f"c={r['c']:g}" if "c" in r else plan.algo_name for r in info],
         out / "plots" / "curves.png",
         title=f"{plan.algo_name} on {plan.env_name}: RL-Reward (solid), T-Reward (dashed)",
         # the random team is usually far below and would flatten the curves: report.md has it

@@ -5,7 +5,8 @@ or the horizon is reached); at every step it stores the transitions in the FIFO 
 performs ``updates_per_step`` learner updates (Algorithm 1 makes one per transition). Steps of
 episodes that already ended are stored with ``valid = False`` (the buffer takes fixed-size
 batches) and carry zero weight in every loss; ``ended`` marks the last step of an episode (what
-an n-step buffer needs to keep windows inside one episode).
+an n-step buffer needs to keep windows inside one episode). ``docs/training.md`` describes the
+schedule settings.
 """
 
 from __future__ import annotations
@@ -15,8 +16,55 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+from flax import struct
 
-from bicl.envs.protocol import Environment, episode_over, step
+from bicl.envs.protocol import Environment, episode_over
+from bicl.transition import Transition, masked_step, record
+
+
+@struct.dataclass
+class LoopConfig:
+    """How an off-policy iteration collects and learns (all static).
+
+    ``n_envs`` episodes run in lock-step per iteration; ``updates_per_step`` learner updates
+    follow every lock-step env step (each on a fresh batch), i.e. ``updates_per_step / n_envs``
+    updates per transition; ``bootstrap_truncation = False`` stores a time-limit end as
+    terminal; ``update_period`` is the learner's update cycle (TD3: ``policy_delay``): when it
+    divides ``updates_per_step`` the updates are grouped by phase (see :class:`OffPolicyLoop`).
+    """
+
+    n_envs: int = struct.field(pytree_node=False)
+    gamma: float = struct.field(pytree_node=False)
+    updates_per_step: int = struct.field(pytree_node=False, default=1)
+    bootstrap_truncation: bool = struct.field(pytree_node=False, default=True)
+    update_period: int = struct.field(pytree_node=False, default=1)
+
+    @classmethod
+    def of(cls, train, learner) -> LoopConfig:
+        """The loop of a ``TrainConfig`` for a learner with ``cfg.updates_per_step`` (used when
+        the TrainConfig says 0) and ``update_period``."""
+        return cls(
+            n_envs=train.n_envs,
+            gamma=train.gamma,
+            updates_per_step=train.updates_per_step or learner.cfg.updates_per_step,
+            bootstrap_truncation=train.bootstrap_truncation,
+            update_period=max(int(learner.update_period), 1),
+        )
+
+
+@struct.dataclass
+class LoopCarry:
+    """The state of one iteration between lock-step env steps."""
+
+    learner: Any  # the algorithm's state; its ``buffer`` field holds the replay storage
+    env_state: Any  # [n_envs] env states (frozen once their episode is over)
+    over: jax.Array  # bool[n_envs]
+    t: jax.Array  # lock-step steps taken
+    ret: jax.Array  # float[n_envs]: unshaped task return so far
+    length: jax.Array  # int32[n_envs]: steps of each episode so far
+    loss_sum: dict  # loss name -> sum over steps that learned
+    n_updates: jax.Array  # steps that learned
+    key: jax.Array
 
 
 class OffPolicyLoop:
@@ -24,65 +72,55 @@ class OffPolicyLoop:
     ``body``/``finish`` pieces so a benchmark can also drive ``body`` from Python.
 
     Args:
-        state: learner state with fields ``buffer`` (flashbax state) and ``episode``.
+        config: the schedule (:class:`LoopConfig`).
+        buffer: a replay buffer (:mod:`bicl.replay`); the learner state's ``buffer`` field
+            holds its storage, and the state has an ``episode`` field.
         act: ``(state, env_state, key) -> (x, y, extra)`` for one env (vmapped here); ``extra``
-            is stored in the transition (e.g. critic features, option indices).
-        learn: ``(state, batch, key, phase) -> (state, losses)`` on a sampled batch; ``phase``
-            is ``u mod update_period`` of the update's index ``u`` (a Python int), or None
-            when updates are not grouped.
+            is stored as the transition's ``extra`` (e.g. critic features, option indices).
+        learn: ``(state, batch, key, phase) -> (state, losses)`` on a sampled
+            :class:`~bicl.transition.Transition` batch; ``phase`` is ``u mod update_period``
+            of the update's index ``u`` (a Python int), or None when updates are not grouped.
         loss_names: keys of ``losses`` (for zero-initialised accumulators).
-        updates_per_step: learner updates after each lock-step env step (each on a fresh batch).
-        bootstrap_truncation: if False, a time-limit end is stored as terminal.
-        update_period: the learner's update cycle (DDPG: ``policy_delay``); when it divides
-            ``updates_per_step`` updates are grouped by phase (see ``learn``).
     """
 
     def __init__(
         self,
         env: Environment,
-        n_envs: int,
-        gamma: float,
+        config: LoopConfig,
         buffer,
-        act: Callable[[Any, Any, jax.Array], tuple[jax.Array, jax.Array, dict]],
-        learn: Callable[[Any, dict, jax.Array], tuple[Any, dict]],
+        act: Callable[[Any, Any, jax.Array], tuple[jax.Array, jax.Array, Any]],
+        learn: Callable[[Any, Transition, jax.Array, int | None], tuple[Any, dict]],
         loss_names: tuple[str, ...],
-        updates_per_step: int = 1,
-        bootstrap_truncation: bool = True,
-        update_period: int = 1,
     ):
-        self.env, self.n_envs, self.gamma, self.buffer = env, n_envs, gamma, buffer
+        self.env, self.config, self.buffer = env, config, buffer
         self.act, self.learn, self.loss_names = act, learn, loss_names
-        self.updates_per_step = updates_per_step
-        self.bootstrap_truncation = bootstrap_truncation
-        self.update_period = max(int(update_period), 1)
 
     def _zeros(self) -> dict:
         return {name: jnp.zeros(()) for name in self.loss_names}
 
-    def init(self, state: Any, key: jax.Array) -> tuple:
-        env, n_envs = self.env, self.n_envs
+    def init(self, state: Any, key: jax.Array) -> LoopCarry:
+        env, n_envs = self.env, self.config.n_envs
         k_reset, k_loop = jax.random.split(key)
         s0 = jax.vmap(env.reset)(jax.random.split(k_reset, n_envs))
-        over0 = jax.vmap(lambda es: episode_over(env, es))(s0)
-        return (
-            state,
-            s0,
-            over0,
-            jnp.zeros((), jnp.int32),
-            jnp.zeros(n_envs),
-            jnp.zeros(n_envs, jnp.int32),
-            self._zeros(),
-            jnp.zeros((), jnp.int32),
-            k_loop,
+        return LoopCarry(
+            learner=state,
+            env_state=s0,
+            over=jax.vmap(lambda es: episode_over(env, es))(s0),
+            t=jnp.zeros((), jnp.int32),
+            ret=jnp.zeros(n_envs),
+            length=jnp.zeros(n_envs, jnp.int32),
+            loss_sum=self._zeros(),
+            n_updates=jnp.zeros((), jnp.int32),
+            key=k_loop,
         )
 
-    def cond(self, carry) -> jax.Array:
-        _, _, over, t, *_ = carry
-        return (t < self.env.max_steps) & ~jnp.all(over)
+    def cond(self, carry: LoopCarry) -> jax.Array:
+        return (carry.t < self.env.max_steps) & ~jnp.all(carry.over)
 
     def _learn_many(self, st, key):
-        buffer, names, n = self.buffer, self.loss_names, self.updates_per_step
-        period = self.update_period if n % self.update_period == 0 else 1
+        buffer, names, n = self.buffer, self.loss_names, self.config.updates_per_step
+        period = self.config.update_period
+        period = period if n % period == 0 else 1
         # the storage is read, never written, here: keep it out of the scan carry (and out of
         # any select a vmapped cond makes of this function's result)
         storage = st.buffer
@@ -103,31 +141,18 @@ class OffPolicyLoop:
         (lean, losses), _ = jax.lax.scan(group, (lean, self._zeros()), keys)
         return lean.replace(buffer=storage), losses
 
-    def body(self, carry, active: jax.Array | None = None) -> tuple:
+    def body(self, carry: LoopCarry, active: jax.Array | None = None) -> LoopCarry:
         """One lock-step env step and its updates; with ``active`` (traced) the replay add is
         masked by it (see :meth:`masked_body`)."""
-        env, buffer, gamma = self.env, self.buffer, self.gamma
-        st, s, over, t, ret, length, loss_sum, n_upd, k = carry
-        k, k_act, k_learn = jax.random.split(k, 3)
-        acts = jax.random.split(k_act, self.n_envs)
+        env, buffer, cfg = self.env, self.buffer, self.config
+        st, s = carry.learner, carry.env_state
+        k, k_act, k_learn = jax.random.split(carry.key, 3)
+        acts = jax.random.split(k_act, cfg.n_envs)
         x, y, extra = jax.vmap(lambda es, kk: self.act(st, es, kk))(s, acts)
-        out = jax.vmap(lambda es, a, g: step(env, es, a, g))(s, x, y)
-        shaped = out.reward + jax.vmap(lambda a, b: env.shaping(a, b, gamma))(s, out.next_state)
-        valid = ~over
-        ended = jax.vmap(lambda es: episode_over(env, es))(out.next_state)
-        transition = {
-            "state": s,
-            "x": x,
-            "y": y,
-            "reward": env.reward_scale * shaped,
-            "next_state": out.next_state,
-            "terminated": out.terminated
-            if self.bootstrap_truncation
-            else out.terminated | out.truncated,
-            "valid": valid,
-            "ended": ended,
-            **extra,
-        }
+        ms = jax.vmap(lambda es, o, a, g: masked_step(env, es, o, a, g))(s, carry.over, x, y)
+        transition = jax.vmap(
+            lambda es, a, g, m, e: record(env, es, a, g, m, e, cfg.gamma, cfg.bootstrap_truncation)
+        )(s, x, y, ms, extra)
         added = buffer.add(st.buffer, transition, active)
         learned = buffer.can_sample(added)
 
@@ -138,36 +163,41 @@ class OffPolicyLoop:
         lean, losses = jax.lax.cond(
             learned, learn, lambda s_, _: (s_, self._zeros()), st.replace(buffer=None), k_learn
         )
-        st = lean.replace(buffer=added)
-        loss_sum = {name: loss_sum[name] + losses[name] for name in self.loss_names}
-        s = jax.tree.map(
-            lambda a, b: jnp.where(valid.reshape((-1,) + (1,) * (a.ndim - 1)), a, b),
-            out.next_state,
-            s,
+        return LoopCarry(
+            learner=lean.replace(buffer=added),
+            env_state=ms.next_state,
+            over=ms.over,
+            t=carry.t + 1,
+            ret=carry.ret + ms.reward,
+            length=carry.length + ms.live,
+            loss_sum={name: carry.loss_sum[name] + losses[name] for name in self.loss_names},
+            n_updates=carry.n_updates + learned,
+            key=k,
         )
-        ret = ret + jnp.where(valid, out.reward, 0.0)
-        length = length + valid
-        over = over | ended
-        return st, s, over, t + 1, ret, length, loss_sum, n_upd + learned, k
 
-    def finish(self, carry) -> tuple[Any, dict]:
-        st, _, _, _, ret, length, loss_sum, n_upd, _ = carry
-        st = st.replace(episode=st.episode + self.n_envs)
-        metrics = {name: loss_sum[name] / jnp.maximum(n_upd, 1) for name in self.loss_names}
-        metrics.update(train_return=ret.mean(), episode_length=length.mean().astype(jnp.float32))
+    def finish(self, carry: LoopCarry) -> tuple[Any, dict]:
+        st = carry.learner
+        st = st.replace(episode=st.episode + self.config.n_envs)
+        n_upd = jnp.maximum(carry.n_updates, 1)
+        metrics = {name: carry.loss_sum[name] / n_upd for name in self.loss_names}
+        metrics.update(
+            train_return=carry.ret.mean(), episode_length=carry.length.mean().astype(jnp.float32)
+        )
         return st, metrics
 
-    def masked_body(self, carry) -> tuple:
+    def masked_body(self, carry: LoopCarry) -> LoopCarry:
         """:meth:`body` for a run of a runs-vmapped block whose iteration may already be over:
         then everything stays as it was (the replay storage by a masked add, the rest, all
         small, by a select), so the run ends exactly where it would have ended alone."""
         active = self.cond(carry)
         new = self.body(carry, active)
-        storage = new[0].buffer
-        old = (carry[0].replace(buffer=None), *carry[1:])
-        new = (new[0].replace(buffer=None), *new[1:])
-        picked = jax.tree.map(lambda a, b: jnp.where(active, a, b), new, old)
-        return (picked[0].replace(buffer=storage), *picked[1:])
+        storage = new.learner.buffer
+
+        def lean(c: LoopCarry) -> LoopCarry:
+            return c.replace(learner=c.learner.replace(buffer=None))
+
+        picked = jax.tree.map(lambda a, b: jnp.where(active, a, b), lean(new), lean(carry))
+        return picked.replace(learner=picked.learner.replace(buffer=storage))
 
     def __call__(
         self, state: Any, key: jax.Array, axis_name: str | None = None

@@ -2,7 +2,7 @@
 
 Episodes are rolled in lock-step by a fixed-length ``lax.scan`` over ``max_steps`` with an
 ``active`` mask (no auto-reset: once an episode ends its env is frozen and its later steps are
-padding with ``active = False``). Every step records whether ``s_{t+1}`` is terminal (no
+padding with ``valid = False``). Every step records whether ``s_{t+1}`` is terminal (no
 bootstrap) and whether the episode ended there (terminated or truncated), so the learner can
 bootstrap through time-limit ends and stop its advantage recursion at episode ends. An
 iteration counts episodes exactly as the off-policy driver does: ``episode += n_envs``.
@@ -16,7 +16,8 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from bicl.envs.protocol import Environment, episode_over, step
+from bicl.envs.protocol import Environment, episode_over
+from bicl.transition import Transition, masked_step, record
 
 
 class OnPolicyLoop:
@@ -25,10 +26,10 @@ class OnPolicyLoop:
     Args:
         act: ``(state, env_state, key) -> (x, y, extra)`` for one env (vmapped here); ``extra``
             is stored in the trajectory (e.g. sampled action records and log-probabilities).
-        learn: ``(state, trajectory, key) -> (state, metrics)``; the trajectory is a dict of
-            time-major arrays ``[max_steps, n_envs, ...]`` with keys ``state, x, y, reward``
-            (scaled, shaped training reward), ``next_state, terminated, ended, active`` and
-            ``extra``'s keys.
+        learn: ``(state, trajectory, key) -> (state, metrics)``; the trajectory is a
+            :class:`~bicl.transition.Transition` of time-major arrays ``[max_steps, n_envs,
+            ...]``: ``reward`` is the scaled, shaped training reward, ``valid`` marks the steps
+            of each episode and ``extra`` holds what ``act`` returned.
         bootstrap_truncation: if False, a time-limit end is recorded as terminal.
         noise_period: ``1``: ``act`` gets one fresh key per step and nothing else; ``k > 1``:
             ``act`` also gets ``noise_key``, the same for ``k`` consecutive steps of an env's
@@ -52,7 +53,7 @@ class OnPolicyLoop:
         self.bootstrap_truncation = bootstrap_truncation
         self.noise_period = noise_period
 
-    def collect(self, state: Any, key: jax.Array) -> tuple[dict, jax.Array, jax.Array]:
+    def collect(self, state: Any, key: jax.Array) -> tuple[Transition, jax.Array, jax.Array]:
         """Roll ``n_envs`` episodes of ``act``: ``(trajectory, returns [E], lengths [E])``;
         returns are unshaped, unscaled task returns (what evaluation reports)."""
         env, gamma = self.env, self.gamma
@@ -75,34 +76,16 @@ class OnPolicyLoop:
                 x, y, extra = jax.vmap(lambda es, kk, nk: self.act(state, es, kk, nk))(
                     s, keys, noise
                 )
-            out = jax.vmap(lambda es, a, g: step(env, es, a, g))(s, x, y)
-            shaped = out.reward + jax.vmap(lambda a, b: env.shaping(a, b, gamma))(s, out.next_state)
-            active = ~over
-            ended = out.terminated | out.truncated
-            terminated = out.terminated if self.bootstrap_truncation else ended
-            record = {
-                "state": s,
-                "x": x,
-                "y": y,
-                "reward": env.reward_scale * shaped,
-                "task_reward": jnp.where(active, out.reward, 0.0),
-                "next_state": out.next_state,
-                "terminated": terminated,
-                "ended": ended,
-                "active": active,
-                **extra,
-            }
-            frozen = jax.tree.map(
-                lambda a, b: jnp.where(active.reshape((-1,) + (1,) * (a.ndim - 1)), a, b),
-                out.next_state,
-                s,
+            ms = jax.vmap(lambda es, o, a, g: masked_step(env, es, o, a, g))(s, over, x, y)
+            boot = self.bootstrap_truncation
+            stored = jax.vmap(lambda es, a, g, m, e: record(env, es, a, g, m, e, gamma, boot))(
+                s, x, y, ms, extra
             )
-            return (frozen, over | (active & ended)), record
+            return (ms.next_state, ms.over), (stored, ms.reward)
 
         steps = (jax.random.split(k_run, env.max_steps), jnp.arange(env.max_steps))
-        _, traj = jax.lax.scan(body, (s0, over0), steps)
-        returns = traj.pop("task_reward").sum(axis=0)
-        return traj, returns, traj["active"].sum(axis=0)
+        _, (traj, task_reward) = jax.lax.scan(body, (s0, over0), steps)
+        return traj, task_reward.sum(axis=0), traj.valid.sum(axis=0)
 
     def __call__(self, state: Any, key: jax.Array) -> tuple[Any, dict]:
         """Collect ``n_envs`` episodes, learn on them, count them."""

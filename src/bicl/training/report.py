@@ -151,7 +151,7 @@ def table_rows(summary: dict) -> list[list[str]]:
     return rows
 
 
-def report_markdown(summary: dict, config: dict) -> str:
+def run_report_markdown(summary: dict, config: dict) -> str:
     """The text of ``report.md``: what ran, the summary table, links to the plots and files."""
     train = config["train"]
     cols = headers(summary)
@@ -164,9 +164,15 @@ def report_markdown(summary: dict, config: dict) -> str:
         f"{train['eval_episodes']} executions each), training wall time "
         f"{summary['wall_s']:.1f} s.",
         "",
-        "T-Reward: greedy moves + greedy imitation guards, decentralised (the true performance); "
-        "RL-Reward: greedy moves + the optimiser's guards; R-Gap = RL-Reward - T-Reward. "
-        "Returns are undiscounted and unshaped, goal bonus included; values at the last "
+        (
+            "T-Reward: greedy moves + greedy imitation guards, decentralised (the true "
+            "performance); RL-Reward: greedy moves + the optimiser's guards; "
+            "R-Gap = RL-Reward - T-Reward. "
+            if "per_c" in summary or "c" in summary
+            else "T-Reward: the greedy decentralised policy (moves and guards); this algorithm "
+            "has no optimiser, so its RL-Reward is its T-Reward and R-Gap is 0. "
+        )
+        + "Returns are undiscounted and unshaped, goal bonus included; values at the last "
         "evaluation point, mean and 95% bootstrap CI over seeds.",
         "",
         "| " + " | ".join(cols) + " |",
@@ -246,4 +252,4 @@ def rich_table(summary: dict) -> Table:
 
 def write_report(run_dir: Path, summary: dict, config: dict) -> Path:
     """Write ``report.md`` atomically; returns its path."""
-    return atomic_write_text(run_dir / "report.md", report_markdown(summary, config))
+    return atomic_write_text(run_dir / "report.md", run_report_markdown(summary, config))

@@ -18,29 +18,63 @@ from jax.sharding import Mesh
 from jax.sharding import PartitionSpec as P
 
 from bicl.algos.base import Algorithm, HParams
+from bicl.errors import BiclError
 from bicl.evaluation import evaluate
 
 
 @struct.dataclass
 class RunState:
-    """Everything one run needs to continue: the learner state and its PRNG key."""
+    """Everything one run needs to continue: the learner state and its PRNG key, and the
+    run's own environment when the runs of a program train on different instances of one
+    task (``None``: every run trains on the algorithm's environment)."""
 
     algo: Any
     key: jax.Array
+    env: Any = None
 
 
-def init_runs(algo: Algorithm, keys: jax.Array, hps: HParams) -> RunState:
-    """Initial states of every run (``keys`` [R, 2], ``hps`` leaves [R])."""
+def stack_envs(envs: list) -> Any:
+    """Environments of one task stacked on a leading run axis, so that each run of one program
+    trains on its own instance (graph instances as data, ``docs/training.md``). Each is first
+    brought to the group's common shapes by the task's ``padded_to``; they must then agree in
+    every static field and array shape, else a :class:`BiclError` names the difference."""
+    padded = [e.padded_to(envs) for e in envs]
+    first = jax.tree.structure(padded[0])
+    for i, e in enumerate(padded[1:], 1):
+        if jax.tree.structure(e) != first:
+            raise BiclError(
+                f"environment {i} of the group differs from environment 0 in its static "
+                "description (sizes, horizon, settings): they cannot share one program"
+            )
+        for a, b in zip(jax.tree.leaves(padded[0]), jax.tree.leaves(e), strict=True):
+            if jnp.shape(a) != jnp.shape(b) or jnp.result_type(a) != jnp.result_type(b):
+                raise BiclError(
+                    f"environment {i} of the group has a parameter of shape {jnp.shape(b)} "
+                    f"where environment 0 has {jnp.shape(a)}: they cannot share one program"
+                )
+    return jax.tree.map(lambda *leaves: jnp.stack([jnp.asarray(v) for v in leaves]), *padded)
 
-    def one(key, hp):
+
+def _bound(algo: Algorithm, st: RunState) -> Algorithm:
+    """The algorithm over the run's own environment, if it has one."""
+    return algo if st.env is None else algo.on(st.env)
+
+
+def init_runs(algo: Algorithm, keys: jax.Array, hps: HParams, envs: Any = None) -> RunState:
+    """Initial states of every run (``keys`` [R, 2], ``hps`` leaves [R]; ``envs``: the runs'
+    own environments from :func:`stack_envs`, or None)."""
+
+    def one(key, hp, env):
         k_init, k_run = jax.random.split(key)
-        return RunState(algo=algo.init(k_init, hp), key=k_run)
+        a = algo if env is None else algo.on(env)
+        return RunState(algo=a.init(k_init, hp), key=k_run, env=env)
 
-    return jax.vmap(one)(keys, hps)
+    return jax.vmap(one)(keys, hps, envs)
 
 
 def evaluate_run(algo: Algorithm, st: RunState, hp: HParams, key: jax.Array) -> dict:
     """RL-Reward (optimiser guards), T-Reward (decentralised), R-Gap at the current state."""
+    algo = _bound(algo, st)
     k_t, k_rl = jax.random.split(key)
     n = algo.train.eval_episodes
     t_reward = evaluate(algo.env, algo.decentralised_policy(st.algo), k_t, n)
@@ -66,10 +100,12 @@ def make_chunk(algo: Algorithm, iterations: int):
     mapped in sequence. The same program on every backend (``docs/performance.md``)."""
 
     def one(st: RunState, hp: HParams, axis_name: str | None = None):
+        run_algo = _bound(algo, st)
+
         def body(s, _):
             key, k_it = jax.random.split(s.key)
-            a, m = algo.iteration(s.algo, hp, k_it, axis_name)
-            return RunState(algo=a, key=key), m
+            a, m = run_algo.iteration(s.algo, hp, k_it, axis_name)
+            return s.replace(algo=a, key=key), m
 
         st, ms = jax.lax.scan(body, st, None, length=iterations)
         key, k_eval = jax.random.split(st.key)
@@ -142,13 +178,14 @@ def run_block(run_batch: int, n_runs: int) -> int:
 
 
 def make_train(algo: Algorithm, eval_points: int, iterations_per_eval: int):
-    """PureJaxRL-style whole-training function: ``train(keys, hps) -> (runs, metrics)`` runs
-    ``eval_points`` chunks in one ``lax.scan`` (metrics stacked [eval_points, R])."""
+    """PureJaxRL-style whole-training function: ``train(keys, hps, envs=None) -> (runs,
+    metrics)`` runs ``eval_points`` chunks in one ``lax.scan`` (metrics stacked [eval_points,
+    R]); ``envs`` (:func:`stack_envs`) gives each run its own environment."""
 
     chunk = make_chunk(algo, iterations_per_eval)
 
-    def train(keys: jax.Array, hps: HParams):
-        runs = init_runs(algo, keys, hps)
+    def train(keys: jax.Array, hps: HParams, envs: Any = None):
+        runs = init_runs(algo, keys, hps, envs)
 
         def body(r, _):
             return chunk(r, hps)
