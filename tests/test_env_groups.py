@@ -137,3 +137,117 @@ def test_bench_group_refuses_bad_input(argv, capsys):
     assert main(["bench", "group", *argv]) == 2
     err = capsys.readouterr().err.strip()
     assert err and "\n" not in err
+
+
+# ---- a group through the runner: bicl train --env 'graph/dense_3_5/1[01]' ----------------
+
+GROUP = "graph/dense_3_5/1[01]"  # graphs 10 and 11
+GROUP_CONFIG = {
+    "n_envs": 2, "eval_every": 4, "eval_episodes": 2, "batch_size": 16, "buffer_size": 256,
+    "warmup": 16, "updates_per_step": 1, "checkpoint_every": 1, "qmix.hidden": [16, 16],
+    "qmix.mixer_embed": 8, "imitation.hidden": [16, 16],
+}  # fmt: skip
+
+
+def _rows(path):
+    from bicl.training.rundir import read_metrics_jsonl
+
+    return [{k: v for k, v in r.items() if k != "wall_s"} for r in read_metrics_jsonl(path)]
+
+
+def test_group_training_resumes_bit_identically_and_reports_each_member(tmp_path):
+    """A group run (2 graphs x 2 seeds, one program): every run names its graph; the summary
+    has one entry per graph with that graph's own optimum and naive team; resumed halfway it
+    ends bit for bit as the uninterrupted run."""
+    from bicl.optimum import optimum_return
+    from bicl.reference import naive_team_return
+    from bicl.training import runner
+
+    kw = dict(c=1.0, seeds=2, config=GROUP_CONFIG, progress=False)
+    first = runner.train(GROUP, out=tmp_path / "resumed", episodes=4, **kw)
+    resumed = runner.resume(tmp_path / "resumed", episodes=8, progress=False)
+    full = runner.train(GROUP, out=tmp_path / "full", episodes=8, **kw)
+    assert first.params_sha256 != full.params_sha256
+    assert resumed.params_sha256 == full.params_sha256
+    assert _rows(resumed.out / "metrics.jsonl") == _rows(full.out / "metrics.jsonl")
+    s = full.summary
+    names = ["graph/dense_3_5/10", "graph/dense_3_5/11"]
+    assert [(r["env"], r["seed_index"]) for r in s["runs"]] == [
+        (n, i) for n in names for i in range(2)
+    ]
+    assert [e["env"] for e in s["per_c"]] == names
+    for e in s["per_c"]:
+        env = bicl.make(e["env"])
+        member = s["reference"]["members"][e["env"]]
+        assert member["optimum"] == pytest.approx(optimum_return(env))
+        assert member["naive"] == pytest.approx(naive_team_return(env, jax.random.PRNGKey(0))[0])
+        runs = [r for r in s["runs"] if r["env"] == e["env"]]
+        assert e["t_reward_mean"] == pytest.approx(np.mean([r["t_reward"] for r in runs]))
+    opt = [s["reference"]["members"][n]["optimum"] for n in names]
+    assert s["reference"]["optimum"] == pytest.approx(np.mean(opt))
+    # the two graphs' runs differ (each trains on its own graph)
+    assert s["per_c"][0]["t_reward_mean"] != s["per_c"][1]["t_reward_mean"]
+
+
+def test_group_eval_uses_each_runs_graph(tmp_path):
+    """``bicl eval`` of a group run evaluates every run on its own graph: each run's T-Reward
+    equals that run's checkpoint evaluated directly on its graph with the same key."""
+    from bicl.evaluation import evaluate
+    from bicl.training import runner
+
+    res = runner.train(GROUP, out=tmp_path / "g", c=1.0, seeds=1, episodes=4,
+                       config=GROUP_CONFIG, progress=False)  # fmt: skip
+    ev = runner.evaluate_run_dir(res.out, episodes=3, seed=5)
+    plan, runs, _, _ = runner.load_run(res.out)
+    keys = jax.random.split(jax.random.PRNGKey(5), 2)
+    for i, name in enumerate(["graph/dense_3_5/10", "graph/dense_3_5/11"]):
+        st = jax.tree.map(lambda a, i=i: a[i], runs)
+        algo = plan.algo.on(st.env)
+        want = float(evaluate(algo.env, algo.decentralised_policy(st.algo), keys[i], 3))
+        assert ev["runs"][i]["env"] == name
+        assert ev["runs"][i]["t_reward"] == pytest.approx(want)
+    assert [e["env"] for e in ev["per_c"]] == ["graph/dense_3_5/10", "graph/dense_3_5/11"]
+
+
+@pytest.mark.parametrize(
+    "env, message",
+    [
+        ("graph/nothing_*", "no environment matches"),
+        ("graph/dense_3_*/0", "cannot share one program"),
+    ],
+)
+def test_bad_groups_are_one_line_errors(env, message, tmp_path, capsys):
+    from bicl.cli import main
+
+    out = tmp_path / "never"
+    code = main(["train", "--env", env, "--seeds", "1", "--episodes", "8", "--out", str(out)])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and message in err and "\n" not in err
+    assert not out.exists()
+
+
+def test_table2_cells_are_served_by_their_configurations_group(tmp_path):
+    """``bicl reproduce table2`` with 2 graphs: one run directory per method trains both graphs
+    x seeds in one program; each per-graph cell's numbers are its own graph's runs there."""
+    import json
+
+    from bicl.reproduce import Settings, reproduce
+
+    settings = Settings(
+        quick=True, episodes=16, graphs=2, graph_configs=("dense_3_5",),
+        config={"eval_episodes": 2, "batch_size": 16, "buffer_size": 256, "warmup": 16,
+                "updates_per_step": 1, "eval_every": 8, "n_envs": 2},
+    )  # fmt: skip
+    out = tmp_path / "out"
+    reproduce("table2", out, settings, progress=False, extras=False, command="pytest")
+    dirs = sorted(p.name for p in (out / "table2").iterdir() if p.is_dir())
+    assert dirs == ["dense_3_5-bicl", "dense_3_5-mappo", "dense_3_5-qmix"]
+    cells = json.loads((out / "table2" / "cells.json").read_text())
+    assert len(cells) == 6
+    for row in cells:
+        group = out / "table2" / f"dense_3_5-{row['algo']}"
+        summary = json.loads((group / "summary.json").read_text())
+        mine = [r["t_reward"] for r in summary["runs"] if r["env"] == row["env"]]
+        assert row["run_dir"] == f"table2/dense_3_5-{row['algo']}"
+        assert row["t_reward_per_seed"] == pytest.approx(mine)
+        assert row["graph"] in (0, 1) and row["env"] == f"graph/dense_3_5/{row['graph']}"

@@ -240,7 +240,8 @@ def test_rerun_skips_finished_cells_and_resumes_an_interrupted_one(grid, tmp_pat
     out, _ = grid
     copy = tmp_path / "out"
     shutil.copytree(out, copy)
-    cell = copy / "table2" / "sparse_3_5-g00-qmix"
+    # Table II's cells are trained by their configuration's group (one program per method)
+    cell = copy / "table2" / "sparse_3_5-qmix"
     _roll_back(cell, 32)
 
     from bicl.training import runner
@@ -253,14 +254,17 @@ def test_rerun_skips_finished_cells_and_resumes_an_interrupted_one(grid, tmp_pat
     monkeypatch.setattr(
         runner, "resume", lambda out, **k: calls.append(("resume", out)) or real_resume(out, **k)
     )
-    # Table II's grid: two finished cells and the interrupted one (its files only: cheaper)
+    # Table II's grid: two finished groups, the interrupted one, and the cells they serve
     result = reproduce("table2", copy, SETTINGS, progress=False, extras=False, command="pytest")
     assert calls == [("resume", cell)]
-    status = {r["cell"]: r["status"] for r in result["grid"].records}
+    status = {r["cell"]: (r["status"], r["source"]) for r in result["grid"].records}
     assert status == {
-        "sparse_3_5-g00-bicl": "done",
-        "sparse_3_5-g00-mappo": "done",
-        "sparse_3_5-g00-qmix": "resumed, trained",
+        "sparse_3_5-bicl": ("done", "table2/sparse_3_5-bicl"),
+        "sparse_3_5-mappo": ("done", "table2/sparse_3_5-mappo"),
+        "sparse_3_5-qmix": ("resumed, trained", "table2/sparse_3_5-qmix"),
+        "sparse_3_5-g00-bicl": ("reuse", "table2/sparse_3_5-bicl"),
+        "sparse_3_5-g00-mappo": ("reuse", "table2/sparse_3_5-mappo"),
+        "sparse_3_5-g00-qmix": ("reuse", "table2/sparse_3_5-qmix"),
     }
     for file in TARGETS["table2"].outputs:
         if file == "cells.json":
@@ -276,7 +280,7 @@ def test_rerun_skips_finished_cells_and_resumes_an_interrupted_one(grid, tmp_pat
             )
     # resumed bit-identically
     sha = lambda root: json.loads(
-        (root / "table2" / "sparse_3_5-g00-qmix" / "summary.json").read_text()
+        (root / "table2" / "sparse_3_5-qmix" / "summary.json").read_text()
     )["params_sha256"]
     assert sha(copy) == sha(out)
 

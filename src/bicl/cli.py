@@ -14,7 +14,16 @@ import sys
 from bicl.errors import BiclError
 
 # sub-command modules, in the order ``bicl --help`` lists them
-COMMANDS: tuple[str, ...] = ("train", "eval", "reproduce", "demo", "reference", "optimum", "bench")
+COMMANDS: tuple[str, ...] = (
+    "train",
+    "eval",
+    "compare",
+    "reproduce",
+    "demo",
+    "reference",
+    "optimum",
+    "bench",
+)
 
 
 class _Parser(argparse.ArgumentParser):

@@ -37,18 +37,33 @@ def list_envs() -> list[str]:
     return [name for lister in _LISTERS.values() for name in lister()]
 
 
+def is_pattern(name: str) -> bool:
+    """Whether ``name`` names a group: shell-style patterns (``*``, ``?``, ``[...]``) and/or
+    several names or patterns joined by commas."""
+    return isinstance(name, str) and ":" not in name and any(ch in name for ch in "*?[,")
+
+
 def expand(name: str) -> list[str]:
-    """The environment names a name stands for: itself, or for a pattern with ``*``
-    (``graph/dense_3_10/*``) every named environment it matches, in :func:`list_envs` order.
-    A pattern that matches nothing is an ``UnknownEnvError``."""
-    if not isinstance(name, str) or "*" not in name:
+    """The environment names a name stands for: itself, or for a group (:func:`is_pattern`,
+    e.g. ``graph/dense_3_10/*`` or ``graph/dense_3_10/0,graph/dense_3_10/1``) every named
+    environment each part matches, in order, without repeats. A part that matches nothing
+    is an ``UnknownEnvError``."""
+    if not is_pattern(name):
         return [name]
-    matched = [n for n in list_envs() if fnmatch.fnmatchcase(n, name)]
-    if not matched:
-        raise UnknownEnvError(
-            f"no environment matches {name!r}; e.g. graph/dense_3_10/* (one configuration's graphs)"
-        )
-    return matched
+    names: list[str] = []
+    for part in name.split(","):
+        part = part.strip()
+        if not any(ch in part for ch in "*?["):
+            matched = [part]
+        else:
+            matched = [n for n in list_envs() if fnmatch.fnmatchcase(n, part)]
+        if not part or not matched:
+            raise UnknownEnvError(
+                f"no environment matches {part!r}; e.g. graph/dense_3_10/* (one configuration's "
+                "graphs) or names joined by commas"
+            )
+        names += [n for n in matched if n not in names]
+    return names
 
 
 def make(name: str, **overrides: Any) -> Environment:

@@ -126,7 +126,8 @@ def load_cell(cell: Cell, run_dir: Path) -> CellData:
     index = {int(e): k for k, e in enumerate(episodes)}
     curves: dict[float, dict[str, np.ndarray]] = {}
     for c in cell.c:
-        mine = [r for r in rows if _row_c(r) == c]
+        # a group's run directory (its runs name their env) serves each member's cell
+        mine = [r for r in rows if _row_c(r) == c and r.get("env", cell.env) == cell.env]
         n_seeds = 1 + max(int(r["seed_index"]) for r in mine)
         arrays = {
             k: np.full((len(episodes), n_seeds), np.nan)
@@ -182,6 +183,7 @@ def cell_entries(d: CellData, extras: dict, out: Path) -> list[dict]:
     cell = d.cell
     env_extra = extras.get(extras_key(cell), {})
     reference = d.summary.get("reference") or {}
+    reference = reference.get("members", {}).get(cell.env, reference)  # a group's member
     # the run's own summary has the optimum when it was known at training time (table or small)
     optimum = env_extra.get("optimum", reference.get("optimum"))
     naive = reference.get("naive", env_extra.get("naive"))

@@ -32,6 +32,7 @@ import json
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+from bicl.envs.registry import expand, is_pattern
 from bicl.errors import BiclError
 
 #: the c the paper uses for Bi-CL in the baseline comparisons ("the R-Gaps are small")
@@ -159,8 +160,14 @@ class Cell:
         return f"{self.target}/{self.name}"
 
     @property
+    def envs(self) -> list[str]:
+        """The environments the cell trains on: its one, or a group's members (a pattern or
+        list of names, ``docs/training.md``)."""
+        return expand(self.env)
+
+    @property
     def runs(self) -> int:
-        return self.seeds * len(self.c)
+        return self.seeds * len(self.c) * len(self.envs)
 
     def train_kwargs(self) -> dict[str, Any]:
         """Keyword arguments of :func:`bicl.training.runner.train` (without ``out``)."""
@@ -176,16 +183,22 @@ class Cell:
         }
 
     @property
-    def training_key(self) -> str:
-        """Everything but ``c`` of the training, canonical: equal keys, same training."""
+    def settings_key(self) -> str:
+        """Everything but ``c`` and the environment, canonical."""
         kwargs = self.train_kwargs()
         kwargs.pop("c")
+        kwargs.pop("env")
         return _canon(kwargs)
 
     def same_training(self, other: Cell) -> bool:
-        """True if ``other``'s runs include all of this cell's (same settings, c a superset):
-        then ``other``'s run directory can serve this cell."""
-        return set(self.c) <= set(other.c) and self.training_key == other.training_key
+        """True if ``other``'s runs include all of this cell's (same settings, c a superset,
+        the same environment or a group that has it): then ``other``'s run directory can serve
+        this cell."""
+        return (
+            set(self.c) <= set(other.c)
+            and self.settings_key == other.settings_key
+            and (self.env == other.env or (is_pattern(other.env) and self.env in other.envs))
+        )
 
 
 def _canon(value: Any) -> str:

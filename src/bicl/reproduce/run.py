@@ -129,11 +129,11 @@ def equivalents(cells: Sequence[Cell], candidates: Sequence[Cell]) -> dict[str, 
     it (:meth:`Cell.same_training`), in ``candidates`` order."""
     by_key: dict[str, list[Cell]] = {}
     for other in candidates:
-        by_key.setdefault(other.training_key, []).append(other)
+        by_key.setdefault(other.settings_key, []).append(other)
     return {
         cell.path: [
             o
-            for o in by_key.get(cell.training_key, [])
+            for o in by_key.get(cell.settings_key, [])
             if o.path != cell.path and cell.same_training(o)
         ]
         for cell in cells
@@ -159,15 +159,16 @@ def locate(
 def finished_cells(settings: Settings, out: Path) -> list[Cell]:
     """Every cell of every target that a finished run directory serves, in the report's order
     (the cells whose environments get extras)."""
-    cells = all_cells(settings)
-    same = equivalents(cells, cells)
+    cells = all_cells(settings, groups=False)
+    same = equivalents(cells, all_cells(settings))
     return [c for c in cells if locate(c, out, settings, same[c.path]) is not None]
 
 
 def plan(targets: Sequence[Target], settings: Settings, out: Path, force: bool) -> list[CellPlan]:
     """Classify every cell of ``targets`` (see the module docstring); raises a
     :class:`BiclError` listing the conflicts unless ``force``. Writes nothing."""
-    grid = [c for t in targets for c in t.cells(settings)]
+    # a target's training groups first: they train the cells they serve
+    grid = [c for t in targets for c in t.training_groups(settings) + t.cells(settings)]
     same = equivalents(grid, all_cells(settings))
     plans: list[CellPlan] = []
     conflicts = []

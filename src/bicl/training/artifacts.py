@@ -40,21 +40,41 @@ class Results:
         return self.out / "report.md"
 
 
-def reference_teams(plan: Plan) -> dict | None:
-    """Naive and random team returns on the run's environment (``bicl.reference``), over
-    ``eval_episodes`` episodes, and the exact optimum where known or small; None when disabled.
-    ``naive`` is None when the task defines no naive team."""
-    if not plan.reference:
-        return None
-    n = plan.train.eval_episodes
-    refs = reference(plan.env, jax.random.PRNGKey(plan.seed), n, optimum=False)
+def _reference_of(env: Environment, seed: int, n: int) -> dict:
+    refs = reference(env, jax.random.PRNGKey(seed), n, optimum=False)
     return {
         "naive": refs["naive"],
         "naive_option": refs["naive_option"],
         "random": float(refs["random"]),
         "episodes": n,
         # the shipped table, else computed only when small (a training never waits hours)
-        "optimum": optimum_return(plan.env, **QUICK_LIMITS),
+        "optimum": optimum_return(env, **QUICK_LIMITS),
+    }
+
+
+def _mean(values: list) -> float | None:
+    return None if any(v is None for v in values) else float(np.mean(values))
+
+
+def reference_teams(plan: Plan) -> dict | None:
+    """Naive and random team returns on the run's environment (``bicl.reference``), over
+    ``eval_episodes`` episodes, and the exact optimum where known or small; None when disabled.
+    ``naive`` is None when the task defines no naive team. A group has each member's under
+    ``members`` and their means at the top level."""
+    if not plan.reference:
+        return None
+    n = plan.train.eval_episodes
+    if not plan.members:
+        return _reference_of(plan.env, plan.seed, n)
+    members = {name: _reference_of(env, plan.seed, n) for name, env in plan.envs}
+    each = list(members.values())
+    return {
+        "naive": _mean([m["naive"] for m in each]),
+        "naive_option": None,
+        "random": _mean([m["random"] for m in each]),
+        "episodes": n,
+        "optimum": _mean([m["optimum"] for m in each]),
+        "members": members,
     }
 
 
@@ -84,7 +104,8 @@ def _plots(plan: Plan, progs: Programs, out: Path, runs: Any, history: list[dict
     what = f"{describe_run(info[0])}, episode {history[-1]['episode']}"
     title = f"decentralised execution of {what}: return {float(ro.ret):.2f}"
     execution = out / "plots" / "execution.png"
-    heading = plan.env.plot_execution(ro, execution, title)
+    # run 0 trains on the group's first member: drawn on that graph as it is (unpadded)
+    heading = plan.envs[0][1].plot_execution(ro, execution, title)
     if heading is not None:
         drawn[heading] = f"plots/{execution.name}"
     return drawn, heading is not None

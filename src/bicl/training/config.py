@@ -29,10 +29,10 @@ import optax
 import bicl
 from bicl.algos.base import Algorithm, HParams, TrainConfig, get_algorithm
 from bicl.envs.protocol import Environment
-from bicl.envs.registry import canonical_name, make
+from bicl.envs.registry import canonical_name, expand, is_pattern, make
 from bicl.errors import BiclError
 from bicl.training.rundir import RUN_FORMAT, to_jsonable
-from bicl.training.trainer import stack_hparams
+from bicl.training.trainer import stack_envs, stack_hparams
 
 #: defaults of the runner's own settings (``config=`` keys next to TrainConfig and HParams)
 RUNNER_DEFAULTS: dict[str, int | bool] = {
@@ -106,9 +106,11 @@ def run_groups(run_info: Sequence[dict]) -> list[tuple[dict, list[int]]]:
 
 
 def describe_run(info: Mapping) -> str:
-    """``run 4 (seed index 1, c=10)``; a baseline's run: ``run 1 (seed index 1)``."""
+    """``run 4 (seed index 1, c=10)``; a baseline's run: ``run 1 (seed index 1)``; a group's
+    run also names its environment."""
     c = f", c={info['c']:g}" if "c" in info else ""
-    return f"run {info['run']} (seed index {info['seed_index']}{c})"
+    env = f", {info['env']}" if "env" in info else ""
+    return f"run {info['run']} (seed index {info['seed_index']}{c}{env})"
 
 
 # ---------------------------------------------------------------------------------------------
@@ -119,9 +121,9 @@ def describe_run(info: Mapping) -> str:
 class Plan:
     """A fully resolved, validated training: what ``config.json`` records."""
 
-    env_name: str
+    env_name: str  # as given: one name, or a pattern naming a group (``graph/dense_3_10/*``)
     overrides: dict
-    env: Environment
+    env: Environment  # the environment the algorithm is built on (a group's first, padded)
     algo_name: str
     algo: Algorithm
     train: TrainConfig
@@ -134,6 +136,24 @@ class Plan:
     keep_checkpoints: int
     reference: bool
     config_overrides: dict
+    #: a group's member names and environments (each run trains on one; ``docs/training.md``),
+    #: empty for a single environment
+    member_names: tuple[str, ...] = ()
+    members: tuple[Environment, ...] = ()
+
+    @property
+    def envs(self) -> tuple[tuple[str, Environment], ...]:
+        """(name, environment) of every environment the runs train on, in run order."""
+        if self.members:
+            return tuple(zip(self.member_names, self.members, strict=True))
+        return ((self.env_name, self.env),)
+
+    def stacked_envs(self) -> Environment | None:
+        """Every run's own (padded) environment stacked on the run axis, or None when all
+        runs share ``env`` (:func:`bicl.training.trainer.stack_envs`)."""
+        if not self.members:
+            return None
+        return stack_envs([e for _ in self.groups for e in self.members for _ in range(self.seeds)])
 
     @property
     def iterations(self) -> int:
@@ -147,17 +167,21 @@ class Plan:
 
     @property
     def run_info(self) -> list[dict]:
-        """``[{run, seed_index, c}]`` in run order (c-major); a baseline's runs have no ``c``."""
+        """``[{run, seed_index, c}]`` in run order (c-major, then a group's members, then
+        seeds); a baseline's runs have no ``c``, a group's runs name their ``env``."""
+        members = [{"env": name} for name in self.member_names] or [{}]
         return [
-            {"run": g * self.seeds + si, "seed_index": si, **group}
+            {"run": (g * len(members) + m) * self.seeds + si, "seed_index": si, **member, **group}
             for g, group in enumerate(self.groups)
+            for m, member in enumerate(members)
             for si in range(self.seeds)
         ]
 
     def keys(self) -> jax.Array:
-        """PRNG keys [R, 2] of the runs (seed keys repeated for every c)."""
+        """PRNG keys [R, 2] of the runs (seed keys repeated for every c and group member)."""
         seed_keys = jax.random.split(jax.random.PRNGKey(self.seed), self.seeds)
-        return jnp.concatenate([seed_keys] * len(self.groups), axis=0)
+        copies = len(self.groups) * max(len(self.members), 1)
+        return jnp.concatenate([seed_keys] * copies, axis=0)
 
     def run_hparams(self, info: Mapping) -> dict:
         """The HParams fields of one run as JSON data (a baseline's leave c at its default,
@@ -357,7 +381,13 @@ def resolve(
     algo_cls = get_algorithm(algo)
     c_values = c_grid(algo, c)
     env = canonical_name(env)
-    env_obj = make(env, **overrides)
+    member_names = tuple(expand(env)) if is_pattern(env) else ()
+    members = tuple(make(name, **overrides) for name in member_names)
+    if members:
+        stack_envs(list(members))  # a one-line BiclError if they cannot share a program
+        env_obj = members[0].padded_to(members)
+    else:
+        env_obj = make(env, **overrides)
 
     train_names = [f.name for f in dataclasses.fields(TrainConfig) if f.name != "episodes"]
     tc = TrainConfig(episodes=episodes)
@@ -420,6 +450,8 @@ def resolve(
         keep_checkpoints=runner["keep_checkpoints"],
         reference=runner["reference"],
         config_overrides=config,
+        member_names=member_names,
+        members=members,
     )
 
 
@@ -452,6 +484,11 @@ def plan_config(plan: Plan) -> dict:
                 "name": plan.env_name,
                 "overrides": plan.overrides,
                 "params": env_summary(plan.env),
+                **(
+                    {"members": {name: env_summary(e) for name, e in plan.envs}}
+                    if plan.members
+                    else {}
+                ),
             },
             "algo": {"name": plan.algo_name, "config": dataclass_dict(plan.algo.cfg)},
             "train": dataclass_dict(plan.train),
@@ -495,7 +532,9 @@ def plan_from_config(cfg: dict, episodes: int | None = None) -> Plan:
     except (KeyError, TypeError) as err:
         raise BiclError(f"config.json is missing or has a malformed entry: {err}") from None
     plan = dataclasses.replace(plan, config_overrides=cfg.get("config_overrides", {}))
-    if env_summary(plan.env) != cfg["env"]["params"]:
+    members_then = cfg["env"].get("members")
+    members_now = {name: env_summary(e) for name, e in plan.envs} if plan.members else None
+    if env_summary(plan.env) != cfg["env"]["params"] or members_now != members_then:
         raise BiclError(
             f"environment {plan.env_name} now builds different parameters than when this run "
             "started (its preset changed); cannot continue it bit-identically"

@@ -65,7 +65,8 @@ class Programs:
     init: Callable  # (keys, hps) -> runs
     first: Callable  # (runs, hps) -> (runs, metrics): evaluation only (episode 0)
     chunk: Callable  # (runs, hps) -> (runs, metrics): one evaluation interval
-    trajectory: Callable  # (one run's algo state, key) -> Rollout of decentralised execution
+    # (one run's algo state, key) -> Rollout of decentralised execution on ``plan.env`` (run 0's)
+    trajectory: Callable
 
 
 _PROGRAMS: collections.OrderedDict[str, Programs] = collections.OrderedDict()
@@ -78,6 +79,8 @@ def programs(plan: Plan) -> Programs:
         [
             plan.env_name,
             env_summary(plan.env),
+            # a group's init holds every run's environment: its runs must match
+            [list(plan.member_names), plan.seeds, len(plan.groups)] if plan.members else [],
             plan.algo_name,
             dataclass_dict(plan.algo.cfg),
             # the budget only decides how often the chunk is called, so a resume to a longer
@@ -91,8 +94,9 @@ def programs(plan: Plan) -> Programs:
         _PROGRAMS.move_to_end(key)
         return _PROGRAMS[key]
     algo, env = plan.algo, plan.env
+    envs = plan.stacked_envs()  # None unless the runs train on a group's members
     progs = Programs(
-        init=jax.jit(lambda keys, hps: init_runs(algo, keys, hps)),
+        init=jax.jit(lambda keys, hps: init_runs(algo, keys, hps, envs)),
         first=make_chunk(algo, 0),
         chunk=make_chunk(algo, plan.iterations),
         trajectory=jax.jit(lambda st, k: rollout(env, algo.decentralised_policy(st), k)),

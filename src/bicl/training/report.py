@@ -72,17 +72,28 @@ def summarize(
     """The ``summary.json`` content from the metrics history and the runs' identities.
 
     ``reference`` (naive, random, optimum) comes from the runner; with an ``optimum`` every
-    T-Reward also gets its ``optimality_gap``."""
+    T-Reward also gets its ``optimality_gap``. A group's runs (``env`` in ``run_info``) are
+    measured against their own environment's optimum (``reference["members"]``); the top
+    level against the mean of the members' optima (the gap of the means)."""
     optimum = None if reference is None else reference.get("optimum")
+    members = None if reference is None else reference.get("members")
+
+    def optimum_of(infos: Sequence[dict]) -> float | None:
+        if members is None:
+            return optimum
+        values = [members[i["env"]].get("optimum") for i in infos]
+        return None if any(v is None for v in values) else float(np.mean(values))
+
     episodes = np.asarray([point["episode"] for point in history])
     rl, t = curves(history, "rl_reward"), curves(history, "t_reward")
-    entries = []  # one per c; a baseline's runs are one group without c
+    entries = []  # one per c (and group member); a baseline's runs are one group without c
     for ident, sel in run_groups(run_info):
-        stats = _stats(rl[-1, sel], t[-1, sel], rl[:, sel], episodes, optimum)
+        opt = optimum_of([run_info[i] for i in sel])
+        stats = _stats(rl[-1, sel], t[-1, sel], rl[:, sel], episodes, opt)
         entries.append({**ident, "seeds": len(sel), **stats})
     top = entries[0] if len(entries) == 1 else _stats(rl[-1], t[-1], rl, episodes, optimum)
     top = {k: v for k, v in top.items() if k not in ("c", "seeds")}
-    with_c = "c" in entries[0]
+    with_c = "c" in entries[0] or "env" in entries[0]
     runs = [
         {
             **info,
@@ -90,14 +101,14 @@ def summarize(
             "rl_reward": float(rl[-1, i]),
             "r_gap": float(rl[-1, i] - t[-1, i]),
             "convergence_episode": convergence_episode(rl[:, i], episodes),
-            "optimality_gap": optimality_gap(optimum, float(t[-1, i])),
+            "optimality_gap": optimality_gap(optimum_of([info]), float(t[-1, i])),
         }
         for i, info in enumerate(run_info)
     ]
     return {
         "env": env,
         "algo": algo,
-        **({"c": [e["c"] for e in entries]} if with_c else {}),
+        **({"c": list(dict.fromkeys(e["c"] for e in entries))} if "c" in entries[0] else {}),
         "seeds": int(len(run_info) // max(1, len(entries))),
         **top,
         "optimum": optimum,
@@ -117,6 +128,8 @@ def _fmt(v: float | None, digits: int = 2) -> str:
 
 
 HEADERS = ("c", "seeds", "T-Reward", "95% CI", "RL-Reward", "R-Gap", "opt. gap", "converged at")
+#: the extra first column of a group's table
+ENV_HEADER = "env"
 
 
 def _entries(summary: dict) -> list[dict]:
@@ -125,8 +138,10 @@ def _entries(summary: dict) -> list[dict]:
 
 
 def headers(summary: dict) -> tuple[str, ...]:
-    """The table's columns; a baseline's table has no ``c``."""
-    return HEADERS if "per_c" in summary else HEADERS[1:]
+    """The table's columns; a baseline's table has no ``c``, a group's starts with ``env``."""
+    entries = _entries(summary)
+    cols = HEADERS if "c" in entries[0] else HEADERS[1:]
+    return (ENV_HEADER, *cols) if "env" in entries[0] else cols
 
 
 def table_rows(summary: dict) -> list[list[str]]:
@@ -137,7 +152,8 @@ def table_rows(summary: dict) -> list[list[str]]:
         lo, hi = e["t_reward_ci95"]
         conv = e["convergence_episode"]
         rows.append(
-            ([f"{e['c']:g}"] if "c" in e else [])
+            ([e["env"]] if "env" in e else [])
+            + ([f"{e['c']:g}"] if "c" in e else [])
             + [
                 str(e["seeds"]),
                 _fmt(e["t_reward_mean"]),
@@ -189,15 +205,26 @@ def run_report_markdown(summary: dict, config: dict) -> str:
                 "naive team (the task's naive moves, best variant, greedy guards) "
                 f"**{ref['naive']:.2f}**"
             )
+
+            def naive_of(e: dict) -> float:  # a group member's own naive team
+                return ref["members"][e["env"]]["naive"] if "env" in e else ref["naive"]
+
             versus = " " + " ".join(
-                ("" if "c" not in e else f"c={e['c']:g}: ")
-                + f"T-Reward {e['t_reward_mean'] - ref['naive']:+.2f} vs naive."
+                ("" if "env" not in e else f"{e['env']}: ")
+                + ("" if "c" not in e else f"c={e['c']:g}: ")
+                + f"T-Reward {e['t_reward_mean'] - naive_of(e):+.2f} vs naive."
                 for e in _entries(summary)
             )
         optimum = ref.get("optimum")
         lines += [
             "",
-            f"Reference teams on the same environment ({ref['episodes']} episodes, "
+            (
+                f"Reference teams, means over the group's {len(ref['members'])} environments "
+                "(each one's in summary.json)"
+                if "members" in ref
+                else "Reference teams on the same environment"
+            )
+            + f" ({ref['episodes']} episodes, "
             f"`bicl reference`): {naive}, random team **{ref['random']:.2f}**, exact "
             "centralised optimum (`bicl optimum`) "
             + (

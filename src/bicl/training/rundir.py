@@ -105,6 +105,7 @@ LEADING_COLUMNS: tuple[str, ...] = (
     "run",
     "seed_index",
     "c",
+    "env",
     "episode",
     "rl_reward",
     "t_reward",

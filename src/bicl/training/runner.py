@@ -165,14 +165,16 @@ def resume(out: str | Path, episodes: int | None = None, progress: bool = True) 
 def evaluate_run_dir(out: str | Path, episodes: int = 30, seed: int = 0) -> dict:
     """T-Reward of every run of ``out``'s latest checkpoint: ``episodes`` decentralised
     executions each (keys from ``PRNGKey(seed)``), with its mean and 95% CI over all runs and,
-    for Bi-CL, per c (``per_c``). Writes nothing."""
+    for Bi-CL per c and for a group per member (``per_c``). Writes nothing."""
     episodes = check_int("episodes", episodes, 1)
     seed = check_int("seed", seed, 0, 2**31 - 1)
     plan, runs, history, _ = load_run(out)
-    algo, env = plan.algo, plan.env
-    fn = jax.jit(
-        jax.vmap(lambda st, k: evaluate(env, algo.decentralised_policy(st.algo), k, episodes))
-    )
+
+    def one(st, k):  # on the run's own environment (a group's member)
+        algo = plan.algo if st.env is None else plan.algo.on(st.env)
+        return evaluate(algo.env, algo.decentralised_policy(st.algo), k, episodes)
+
+    fn = jax.jit(jax.vmap(one))
     info = plan.run_info
     values = np.asarray(fn(runs, jax.random.split(jax.random.PRNGKey(seed), len(info))))
     res = {
@@ -184,7 +186,7 @@ def evaluate_run_dir(out: str | Path, episodes: int = 30, seed: int = 0) -> dict
         "t_reward_mean": float(values.mean()),
         "t_reward_ci95": list(bootstrap_ci(values)),
     }
-    if plan.c_values:
+    if plan.c_values or plan.members:
         res["per_c"] = [
             {
                 **ident,

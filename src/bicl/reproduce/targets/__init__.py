@@ -71,9 +71,14 @@ def targets_of(name: str) -> list[Target]:
     return [TARGETS[name]]
 
 
-def all_cells(settings: Settings) -> list[Cell]:
-    """Every cell of every target under ``settings`` (the candidates for reuse)."""
-    return [c for t in TARGETS.values() for c in t.cells(settings)]
+def all_cells(settings: Settings, groups: bool = True) -> list[Cell]:
+    """Every cell of every target under ``settings`` (the candidates for reuse), with the
+    targets' training groups (:meth:`Target.training_groups`) unless ``groups`` is False."""
+    return [
+        c
+        for t in TARGETS.values()
+        for c in (t.training_groups(settings) if groups else []) + t.cells(settings)
+    ]
 
 
 def check_algorithms(targets: Sequence[Target]) -> None:

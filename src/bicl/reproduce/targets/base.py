@@ -53,6 +53,12 @@ class Target:
     claims: Callable[[Results], list[Claim]]
     aggregate: Callable[[list[dict]], list[dict]] | None = None
     full_scale: Callable[[Settings], float] = _no_scale
+    #: cells that only train: each one program over a group of this target's cells' training
+    #: (a configuration's graphs as data), whose run directory then serves those cells
+    groups: Callable[[Settings], list[Cell]] | None = None
+
+    def training_groups(self, settings: Settings) -> list[Cell]:
+        return [] if self.groups is None else self.groups(settings)
 
     @property
     def outputs(self) -> dict[str, tuple[str, ...]]:

@@ -94,38 +94,62 @@ def _graphs(settings: Settings) -> int:
     return n
 
 
-def cells(settings: Settings) -> list[Cell]:
-    """Per configuration and frozen graph: Bi-CL at the baseline comparisons' c, MAPPO, QMIX."""
-    n_graphs = _graphs(settings)
+def _cell(settings: Settings, name: str, env: str, algo: str, c, meta: dict) -> Cell:
     episodes = settings.budget(GRAPH_EPISODES)
+    return Cell(
+        target="table2",
+        name=name,
+        env=env,
+        algo=algo,
+        c=c,
+        seeds=settings.resolved_seeds(),
+        seed=settings.seed,
+        episodes=episodes,
+        config=settings.train_config(episodes, GRAPH_EPISODES, algo, discrete_moves=True),
+        overrides=dict(settings.overrides or {}),
+        meta=meta,
+    )
+
+
+_METHODS = (("bicl", (BASELINE_C,)), ("mappo", NO_C), ("qmix", NO_C))
+
+
+def cells(settings: Settings) -> list[Cell]:
+    """Per configuration and frozen graph: Bi-CL at the baseline comparisons' c, MAPPO, QMIX
+    (each served by its configuration's group, :func:`groups`)."""
+    n_graphs = _graphs(settings)
     out = []
     for density, robots, nodes in _graph_configs(settings):
         cfg_name = graph_config_name(density, robots, nodes)
         for i in range(n_graphs):
-            for algo, c in (("bicl", (BASELINE_C,)), ("mappo", NO_C), ("qmix", NO_C)):
-                out.append(
-                    Cell(
-                        target="table2",
-                        name=f"{cfg_name}-g{i:02d}-{algo}",
-                        env=f"graph/{cfg_name}/{i}",
-                        algo=algo,
-                        c=c,
-                        seeds=settings.resolved_seeds(),
-                        seed=settings.seed,
-                        episodes=episodes,
-                        config=settings.train_config(
-                            episodes, GRAPH_EPISODES, algo, discrete_moves=True
-                        ),
-                        overrides=dict(settings.overrides or {}),
-                        meta={
-                            "density": density,
-                            "robots": robots,
-                            "nodes": nodes,
-                            "graph": i,
-                            "bench_group": f"graph/{cfg_name}",  # one benchmark per config
-                        },
-                    )
-                )
+            for algo, c in _METHODS:
+                meta = {
+                    "density": density,
+                    "robots": robots,
+                    "nodes": nodes,
+                    "graph": i,
+                    "bench_group": f"graph/{cfg_name}",  # one benchmark per config
+                }
+                env = f"graph/{cfg_name}/{i}"
+                out.append(_cell(settings, f"{cfg_name}-g{i:02d}-{algo}", env, algo, c, meta))
+    return out
+
+
+def groups(settings: Settings) -> list[Cell]:
+    """Per configuration and method, one training of all its graphs x seeds in one program
+    (the graphs as data, ``docs/training.md``): ``<config>-<algo>``, whose run directory serves
+    that configuration's per-graph cells."""
+    n_graphs = _graphs(settings)
+    out = []
+    for density, robots, nodes in _graph_configs(settings):
+        cfg_name = graph_config_name(density, robots, nodes)
+        if n_graphs == GRAPHS_PER_CONFIG:
+            env = f"graph/{cfg_name}/*"
+        else:
+            env = ",".join(f"graph/{cfg_name}/{i}" for i in range(n_graphs))
+        for algo, c in _METHODS:
+            meta = {"density": density, "robots": robots, "nodes": nodes}
+            out.append(_cell(settings, f"{cfg_name}-{algo}", env, algo, c, meta))
     return out
 
 
@@ -367,4 +391,5 @@ TARGET = Target(
     aggregate=table2_rows,
     # a quick run trains a few of the 15 graphs per configuration
     full_scale=lambda settings: GRAPHS_PER_CONFIG / (settings.graphs or QUICK.graphs),
+    groups=groups,
 )
