@@ -251,3 +251,23 @@ def test_table2_cells_are_served_by_their_configurations_group(tmp_path):
         assert row["run_dir"] == f"table2/dense_3_5-{row['algo']}"
         assert row["t_reward_per_seed"] == pytest.approx(mine)
         assert row["graph"] in (0, 1) and row["env"] == f"graph/dense_3_5/{row['graph']}"
+
+
+def test_group_names_and_registered_names_with_pattern_characters():
+    """A registered name that contains a pattern character (``route/N5_M4*``) is that one
+    environment, never a pattern; patterns and comma lists expand in registry order without
+    repeats; a part that matches nothing is an error."""
+    from bicl.envs.registry import expand, is_pattern
+    from bicl.errors import UnknownEnvError
+    from bicl.training.config import resolve
+
+    assert not is_pattern("route/N5_M4*") and expand("route/N5_M4*") == ["route/N5_M4*"]
+    assert resolve("route/N5_M4*", episodes=200).member_names == ()
+    assert expand("route/N5_M*") == ["route/N5_M4", "route/N5_M4*"]
+    assert expand("graph/dense_3_5/1[01],graph/dense_3_5/10") == [
+        "graph/dense_3_5/10",
+        "graph/dense_3_5/11",
+    ]
+    assert len(expand("graph/dense_3_10/*")) == 15
+    with pytest.raises(UnknownEnvError, match="no environment matches"):
+        expand("graph/dense_3_5/0,graph/none_*")

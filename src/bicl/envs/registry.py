@@ -37,10 +37,17 @@ def list_envs() -> list[str]:
     return [name for lister in _LISTERS.values() for name in lister()]
 
 
+def _globbing(part: str) -> bool:
+    """A shell-style pattern, unless the name itself is registered (``route/N5_M4*``)."""
+    return any(ch in part for ch in "*?[") and part not in list_envs()
+
+
 def is_pattern(name: str) -> bool:
-    """Whether ``name`` names a group: shell-style patterns (``*``, ``?``, ``[...]``) and/or
-    several names or patterns joined by commas."""
-    return isinstance(name, str) and ":" not in name and any(ch in name for ch in "*?[,")
+    """Whether ``name`` names a group: a shell-style pattern (``*``, ``?``, ``[...]``) that is
+    not itself a registered name, and/or several names or patterns joined by commas."""
+    if not isinstance(name, str) or ":" in name:
+        return False
+    return "," in name or _globbing(name)
 
 
 def expand(name: str) -> list[str]:
@@ -53,7 +60,7 @@ def expand(name: str) -> list[str]:
     names: list[str] = []
     for part in name.split(","):
         part = part.strip()
-        if not any(ch in part for ch in "*?["):
+        if not _globbing(part):
             matched = [part]
         else:
             matched = [n for n in list_envs() if fnmatch.fnmatchcase(n, part)]
