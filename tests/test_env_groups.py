@@ -64,45 +64,25 @@ def test_padded_graph_has_the_same_dynamics_and_rewards(seed, steps):
 
 
 def test_group_program_equals_each_graph_alone():
-    """Two graphs x two seeds in one program (the graphs as data): every run ends with the
-    parameters and metrics of the same seed trained alone on its padded graph."""
+    """Two graphs x two seeds in one program (the graphs as data): the sparse graph's runs
+    end with the parameters and metrics of the same seeds trained alone on that graph padded
+    to the group (7 instead of 5 edges: the case where padding changes the shapes)."""
     group = _group()
     stacked = stack_envs([group[0], group[0], group[1], group[1]])
-    padded = [e.padded_to(group) for e in group]
-    algo = BiCL(padded[1], SMALL)
+    padded = group[0].padded_to(group)
+    algo = BiCL(group[1].padded_to(group), SMALL)
     keys = jax.random.split(jax.random.PRNGKey(3), 2)
-    keys4 = jnp.concatenate([keys, keys])
     hps = stack_hparams([HParams(c=1.0)] * 4)
-    chunk = make_chunk(algo, SMALL.eval_every // SMALL.n_envs)
-    runs = init_runs(algo, keys4, hps, stacked)
-    for _ in range(2):
-        runs, metrics = chunk(runs, hps)
-    for g, env in enumerate(padded):
-        alone = BiCL(env, SMALL)
-        hp2 = stack_hparams([HParams(c=1.0)] * 2)
-        r = init_runs(alone, keys, hp2)
-        chunk_alone = make_chunk(alone, SMALL.eval_every // SMALL.n_envs)
-        for _ in range(2):
-            r, m = chunk_alone(r, hp2)
-        got = jax.tree.map(lambda a, g=g: a[2 * g : 2 * g + 2], runs.algo)
-        for a, b in zip(jax.tree.leaves(got.eta), jax.tree.leaves(r.algo.eta), strict=True):
-            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
-        np.testing.assert_allclose(
-            np.asarray(metrics["t_reward"][2 * g : 2 * g + 2]), np.asarray(m["t_reward"]), 1e-5
-        )
-
-
-def test_the_group_runs_differ_by_graph():
-    """The run's own graph is what it trains on: the same seed on two graphs of the group
-    reaches different returns (the two graphs' optima differ)."""
-    group = _group()
-    algo = BiCL(group[0].padded_to(group), SMALL)
-    stacked = stack_envs(group)
-    keys = jnp.stack([jax.random.PRNGKey(0)] * 2)
-    hps = stack_hparams([HParams()] * 2)
-    runs = init_runs(algo, keys, hps, stacked)
-    _, metrics = make_chunk(algo, 1)(runs, hps)
-    assert float(metrics["train_return"][0]) != float(metrics["train_return"][1])
+    runs = init_runs(algo, jnp.concatenate([keys, keys]), hps, stacked)
+    runs, metrics = make_chunk(algo, 2)(runs, hps)
+    alone = BiCL(padded, SMALL)
+    hp2 = stack_hparams([HParams(c=1.0)] * 2)
+    r, m = make_chunk(alone, 2)(init_runs(alone, keys, hp2), hp2)
+    got = jax.tree.map(lambda a: a[:2], runs.algo)
+    for a, b in zip(jax.tree.leaves(got.eta), jax.tree.leaves(r.algo.eta), strict=True):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(metrics["t_reward"][:2]), np.asarray(m["t_reward"]), 1e-5)
+    assert int(runs.algo.episode[0]) == 4 and float(metrics["imitation_loss"][0]) > 0  # learned
 
 
 def test_instances_that_cannot_share_a_program():
@@ -155,18 +135,28 @@ def _rows(path):
     return [{k: v for k, v in r.items() if k != "wall_s"} for r in read_metrics_jsonl(path)]
 
 
-def test_group_training_resumes_bit_identically_and_reports_each_member(tmp_path):
-    """A group run (2 graphs x 2 seeds, one program): every run names its graph; the summary
-    has one entry per graph with that graph's own optimum and naive team; resumed halfway it
-    ends bit for bit as the uninterrupted run."""
-    from bicl.optimum import optimum_return
-    from bicl.reference import naive_team_return
+@pytest.fixture(scope="module")
+def group_runs(tmp_path_factory):
+    """A group run (2 graphs x 2 seeds) trained for 8 episodes straight, and the same trained
+    for 4 then resumed to 8."""
     from bicl.training import runner
 
+    root = tmp_path_factory.mktemp("group")
     kw = dict(c=1.0, seeds=2, config=GROUP_CONFIG, progress=False)
-    first = runner.train(GROUP, out=tmp_path / "resumed", episodes=4, **kw)
-    resumed = runner.resume(tmp_path / "resumed", episodes=8, progress=False)
-    full = runner.train(GROUP, out=tmp_path / "full", episodes=8, **kw)
+    first = runner.train(GROUP, out=root / "resumed", episodes=4, **kw)
+    resumed = runner.resume(root / "resumed", episodes=8, progress=False)
+    full = runner.train(GROUP, out=root / "full", episodes=8, **kw)
+    return first, resumed, full
+
+
+def test_group_training_resumes_bit_identically_and_reports_each_member(group_runs):
+    """A group run (one program): every run names its graph; the summary has one entry per
+    graph with that graph's own optimum and naive team; resumed halfway it ends bit for bit as
+    the uninterrupted run."""
+    from bicl.optimum import optimum_return
+    from bicl.reference import naive_team_return
+
+    first, resumed, full = group_runs
     assert first.params_sha256 != full.params_sha256
     assert resumed.params_sha256 == full.params_sha256
     assert _rows(resumed.out / "metrics.jsonl") == _rows(full.out / "metrics.jsonl")
@@ -189,18 +179,18 @@ def test_group_training_resumes_bit_identically_and_reports_each_member(tmp_path
     assert s["per_c"][0]["t_reward_mean"] != s["per_c"][1]["t_reward_mean"]
 
 
-def test_group_eval_uses_each_runs_graph(tmp_path):
+def test_group_eval_uses_each_runs_graph(group_runs):
     """``bicl eval`` of a group run evaluates every run on its own graph: each run's T-Reward
     equals that run's checkpoint evaluated directly on its graph with the same key."""
     from bicl.evaluation import evaluate
     from bicl.training import runner
 
-    res = runner.train(GROUP, out=tmp_path / "g", c=1.0, seeds=1, episodes=4,
-                       config=GROUP_CONFIG, progress=False)  # fmt: skip
-    ev = runner.evaluate_run_dir(res.out, episodes=3, seed=5)
-    plan, runs, _, _ = runner.load_run(res.out)
-    keys = jax.random.split(jax.random.PRNGKey(5), 2)
-    for i, name in enumerate(["graph/dense_3_5/10", "graph/dense_3_5/11"]):
+    out = group_runs[2].out
+    ev = runner.evaluate_run_dir(out, episodes=3, seed=5)
+    plan, runs, _, _ = runner.load_run(out)
+    keys = jax.random.split(jax.random.PRNGKey(5), 4)
+    names = ["graph/dense_3_5/10"] * 2 + ["graph/dense_3_5/11"] * 2
+    for i, name in enumerate(names):
         st = jax.tree.map(lambda a, i=i: a[i], runs)
         algo = plan.algo.on(st.env)
         want = float(evaluate(algo.env, algo.decentralised_policy(st.algo), keys[i], 3))
