@@ -261,3 +261,26 @@ def test_group_names_and_registered_names_with_pattern_characters():
     assert len(expand("graph/dense_3_10/*")) == 15
     with pytest.raises(UnknownEnvError, match="no environment matches"):
         expand("graph/dense_3_5/0,graph/none_*")
+
+
+def test_baseline_group_trains_and_evaluates_from_the_command_line(tmp_path, capsys):
+    """A baseline (no c) over a group: its runs are (env, seed); ``bicl eval`` prints one mean
+    row per member and exits 0."""
+    import json
+
+    from bicl.cli import main
+
+    out = tmp_path / "qmix"
+    config = {k: v for k, v in GROUP_CONFIG.items() if not k.startswith("imitation")}
+    sets = [f"--config={k}={json.dumps(v)}" for k, v in config.items()]
+    argv = ["train", "--env", GROUP, "--algo", "qmix", "--seeds", "1", "--episodes", "4"]
+    assert main([*argv, *sets, "--out", str(out), "--no-progress"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert "c" not in summary and [e["env"] for e in summary["per_c"]] == [
+        "graph/dense_3_5/10",
+        "graph/dense_3_5/11",
+    ]
+    capsys.readouterr()
+    assert main(["eval", str(out), "--episodes", "2"]) == 0
+    table = capsys.readouterr().out
+    assert table.count("mean") == 2 and "graph/dense_3_5/11" in table

@@ -32,22 +32,26 @@ def run(args) -> int:
     if args.json:
         print(json.dumps(res, indent=2))
         return 0
-    with_c = "per_c" in res  # a baseline's runs have no c
+    # a run's identity beyond its seed: c (Bi-CL) and env (a group); a baseline's runs have no c
+    ident = [k for k in ("env", "c") if k in res["runs"][0]]
+
+    def cells(entry: dict) -> list[str]:
+        return [entry[k] if k == "env" else f"{entry[k]:g}" for k in ident]
+
     table = Table(
         title=f"T-Reward of {res['out']} ({res['env']}, episode {res['episode']}, "
         f"{res['eval_episodes']} decentralised executions per run)",
         title_justify="left",
     )
-    for col in ("run", "seed index", *(["c"] if with_c else []), "T-Reward"):
+    for col in ("run", "seed index", *ident, "T-Reward"):
         table.add_column(col, justify="right")
     for r in res["runs"]:
-        c = [f"{r['c']:g}"] if with_c else []
-        table.add_row(str(r["run"]), str(r["seed_index"]), *c, f"{r['t_reward']:.2f}")
+        table.add_row(str(r["run"]), str(r["seed_index"]), *cells(r), f"{r['t_reward']:.2f}")
     for e in res.get("per_c", [res]):
         lo, hi = e["t_reward_ci95"]
-        c = [f"{e['c']:g}"] if with_c else []
+        row = cells(e) if "per_c" in res else [""] * len(ident)
         table.add_row(
-            "mean", "", *c, f"{e['t_reward_mean']:.2f} [{lo:.2f}, {hi:.2f}]", style="bold"
+            "mean", "", *row, f"{e['t_reward_mean']:.2f} [{lo:.2f}, {hi:.2f}]", style="bold"
         )
     console().print(table)
     return 0
