@@ -28,11 +28,12 @@ changed.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from bicl.envs.registry import expand, is_pattern
+from bicl.envs.registry import expand
 from bicl.errors import BiclError
 
 #: the c the paper uses for Bi-CL in the baseline comparisons ("the R-Gaps are small")
@@ -159,7 +160,7 @@ class Cell:
         """``<target>/<name>``, relative to the output root."""
         return f"{self.target}/{self.name}"
 
-    @property
+    @functools.cached_property
     def envs(self) -> list[str]:
         """The environments the cell trains on: its one, or a group's members (a pattern or
         list of names, ``docs/training.md``)."""
@@ -197,7 +198,7 @@ class Cell:
         return (
             set(self.c) <= set(other.c)
             and self.settings_key == other.settings_key
-            and (self.env == other.env or (is_pattern(other.env) and self.env in other.envs))
+            and self.env in other.envs
         )
 
 
