@@ -46,6 +46,7 @@ def _load(run_dir: str, k: int):
 
     from bicl.training.config import describe_run
     from bicl.training.runner import load_run
+    from bicl.training.trainer import run_algorithm
 
     plan, runs, history, _ = load_run(run_dir)
     info = plan.run_info
@@ -54,7 +55,7 @@ def _load(run_dir: str, k: int):
     st = jax.tree.map(lambda a: a[k], runs)
     # a group's run trains on its own (padded) member; the optimum is solved on the member as
     # it is (padding changes no dynamics, rewards or observations: docs/training.md)
-    algo = plan.algo if st.env is None else plan.algo.on(st.env)
+    algo = run_algorithm(plan.algo, st.env)
     name = info[k].get("env", plan.env_name)
     env = dict(plan.envs)[name] if "env" in info[k] else plan.env
     label = f"{name}, {describe_run(info[k])}, episode {history[-1]['episode']}"

@@ -54,6 +54,7 @@ from bicl.training.rundir import (
     prepare_run_dir,
     read_json,
 )
+from bicl.training.trainer import run_algorithm
 
 __all__ = [
     "DEFAULT_C",
@@ -171,7 +172,7 @@ def evaluate_run_dir(out: str | Path, episodes: int = 30, seed: int = 0) -> dict
     plan, runs, history, _ = load_run(out)
 
     def one(st, k):  # on the run's own environment (a group's member)
-        algo = plan.algo if st.env is None else plan.algo.on(st.env)
+        algo = run_algorithm(plan.algo, st.env)
         return evaluate(algo.env, algo.decentralised_policy(st.algo), k, episodes)
 
     fn = jax.jit(jax.vmap(one))

@@ -55,9 +55,10 @@ def stack_envs(envs: list) -> Any:
     return jax.tree.map(lambda *leaves: jnp.stack([jnp.asarray(v) for v in leaves]), *padded)
 
 
-def _bound(algo: Algorithm, st: RunState) -> Algorithm:
-    """The algorithm over the run's own environment, if it has one."""
-    return algo if st.env is None else algo.on(st.env)
+def run_algorithm(algo: Algorithm, env: Any) -> Algorithm:
+    """``algo`` over a run's own environment ``env`` (``RunState.env``), or ``algo`` itself
+    when the run has none."""
+    return algo if env is None else algo.on(env)
 
 
 def init_runs(algo: Algorithm, keys: jax.Array, hps: HParams, envs: Any = None) -> RunState:
@@ -66,7 +67,7 @@ def init_runs(algo: Algorithm, keys: jax.Array, hps: HParams, envs: Any = None) 
 
     def one(key, hp, env):
         k_init, k_run = jax.random.split(key)
-        a = algo if env is None else algo.on(env)
+        a = run_algorithm(algo, env)
         return RunState(algo=a.init(k_init, hp), key=k_run, env=env)
 
     return jax.vmap(one)(keys, hps, envs)
@@ -74,7 +75,7 @@ def init_runs(algo: Algorithm, keys: jax.Array, hps: HParams, envs: Any = None) 
 
 def evaluate_run(algo: Algorithm, st: RunState, hp: HParams, key: jax.Array) -> dict:
     """RL-Reward (optimiser guards), T-Reward (decentralised), R-Gap at the current state."""
-    algo = _bound(algo, st)
+    algo = run_algorithm(algo, st.env)
     k_t, k_rl = jax.random.split(key)
     n = algo.train.eval_episodes
     t_reward = evaluate(algo.env, algo.decentralised_policy(st.algo), k_t, n)
@@ -100,7 +101,7 @@ def make_chunk(algo: Algorithm, iterations: int):
     mapped in sequence. The same program on every backend (``docs/performance.md``)."""
 
     def one(st: RunState, hp: HParams, axis_name: str | None = None):
-        run_algo = _bound(algo, st)
+        run_algo = run_algorithm(algo, st.env)
 
         def body(s, _):
             key, k_it = jax.random.split(s.key)
