@@ -6,6 +6,13 @@
 Each entry is keyed by ``bicl.optimum.params_digest`` and written as soon as it is solved, so
 an interrupted build keeps what it finished. Instances that are too large are reported and
 skipped. Limits: ``--max-pairs`` / ``--max-evals`` (defaults: the library's).
+
+    python scripts/build_optima.py --rekey
+
+re-keys every entry by its instance's digest under the current code, without solving. Use it
+only after a change that leaves every instance's dynamics and rewards alone (e.g. a preset's
+observation model, which the digest ignores, or the digest's own definition); re-solve an
+entry whenever its task changed.
 """
 
 from __future__ import annotations
@@ -30,7 +37,10 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--config", action="append", default=[], help="e.g. dense_3_10 (15 graphs)")
     ap.add_argument("--max-pairs", type=int, default=MAX_PAIRS)
     ap.add_argument("--max-evals", type=int, default=MAX_EVALS)
+    ap.add_argument("--rekey", action="store_true", help="re-key entries by name, no solving")
     args = ap.parse_args(argv)
+    if args.rekey:
+        return rekey()
     names = list(args.names) + [f"graph/{c}/{i}" for c in args.config for i in range(15)]
     table = json.loads(TABLE.read_text()) if TABLE.exists() else {}
     done = {e["name"] for e in table.values()}
@@ -51,12 +61,30 @@ def main(argv: list[str]) -> int:
             continue
         wall = time.perf_counter() - t0
         table[digest] = {"name": name, "team_return": float(res.team_return), "wall_s": wall}
-        tmp = TABLE.with_suffix(".tmp")
-        tmp.write_text(
-            json.dumps(dict(sorted(table.items(), key=lambda kv: kv[1]["name"])), indent=1) + "\n"
-        )
-        os.replace(tmp, TABLE)
+        write(table)
         print(f"{name}: {res.team_return:.4f} in {wall:.1f} s", flush=True)
+    return 0
+
+
+def write(table: dict) -> None:
+    """The table, sorted by name, replacing the shipped file atomically."""
+    tmp = TABLE.with_suffix(".tmp")
+    tmp.write_text(
+        json.dumps(dict(sorted(table.items(), key=lambda kv: kv[1]["name"])), indent=1) + "\n"
+    )
+    os.replace(tmp, TABLE)
+
+
+def rekey() -> int:
+    """Every entry under its instance's current digest (values unchanged)."""
+    table = json.loads(TABLE.read_text())
+    new = {params_digest(bicl.make(e["name"])): e for e in table.values()}
+    if len(new) != len(table):
+        print(f"{len(table) - len(new)} entries now share a digest; nothing written")
+        return 1
+    moved = sum(k not in table for k in new)
+    write(new)
+    print(f"{moved} of {len(new)} entries re-keyed")
     return 0
 
 

@@ -25,6 +25,11 @@ class RefGraph:
         self.start, self.goal = cfg["start"], cfg["goal"]
         self.alpha, self.delta = cfg["alpha_star"], cfg["delta"]
         self.bonus, self.hops = cfg["goal_bonus"], float(cfg["sensing_hops"])
+        # a fixed network: explicit, or the ring "i observes i+1 .. i+k (mod n)"
+        self.comm = cfg.get("comm_graph")
+        if cfg.get("comm_neighbours") is not None:
+            k = cfg["comm_neighbours"]
+            self.comm = [[0 < (j - i) % self.n <= k for j in range(self.n)] for i in range(self.n)]
         self.coef = cfg["shaping_coef"]
         self.max_steps = cfg["max_steps"] or 3 * self.V
         self.nbr = {v: set() for v in range(self.V)}
@@ -88,6 +93,10 @@ class RefGraph:
         return -total - (self.delta if pending else 0.0)
 
     def neighbours(self, nodes):
+        if self.comm is not None:
+            return [
+                [i != j and bool(self.comm[i][j]) for j in range(self.n)] for i in range(self.n)
+            ]
         return [
             [i != j and self.hop(nodes[i], nodes[j]) <= self.hops for j in range(self.n)]
             for i in range(self.n)

@@ -100,7 +100,7 @@ def test_demo_writes_pictures_and_summary(tmp_path, capsys, monkeypatch):
     code, text, _ = _run(capsys, ["demo", "--out", str(out), "--episodes", "2"])
     assert code == 0 and "route/N5_M4*" in text
     names = sorted(p.name for p in out.iterdir())
-    assert names == ["route_N5_M4s.png", "summary.json"]
+    assert names == ["comm_networks.png", "route_N5_M4s.png", "summary.json"]
     summary = json.loads((out / "summary.json").read_text())["route/N5_M4*"]
     assert summary["naive"] > summary["random"] and summary["solver_solves_per_s"] > 0
     assert (out / "route_N5_M4s.png").read_bytes()[:4] == b"\x89PNG"

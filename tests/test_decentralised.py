@@ -2,8 +2,9 @@
 observes, and the two evaluation metrics execute what they claim (T-Reward: the imitation
 policies' guards; RL-Reward: the optimiser's guards), checked against plain step-by-step loops.
 
-One learner on route/N5_M4* (sensing radius 3) trained for a few iterations serves every test
-(its single compile is the file's main cost).
+One learner on route/N5_M4* observed by a sensing radius of 3 (the radius makes who observes
+whom change with the positions) trained for a few iterations serves every test but the last;
+the last checks the preset's own fixed network (its single compile is the file's main cost).
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from bicl.envs.route import RouteState
 from bicl.training.trainer import RunState, evaluate_run
 
 ENV = "route/N5_M4s"  # alias of route/N5_M4*
+RADIUS = {"sensing_radius": 3.0}  # replaces the preset's ring network
 TRAIN = TrainConfig(
     n_envs=2, eval_episodes=3, batch_size=16, buffer_size=512, warmup=16, updates_per_step=1
 )
@@ -30,7 +32,7 @@ HP = HParams(c=10.0, h=0.0)
 @pytest.fixture(scope="module")
 def learner():
     """(algo, freshly initialised state, state after 4 iterations = 8 episodes)."""
-    env = bicl.make(ENV)
+    env = bicl.make(ENV, **RADIUS)
     algo = BiCL(env, TRAIN)
     fresh = jax.jit(algo.init)(jax.random.PRNGKey(0), HP)
     iteration = jax.jit(algo.iteration)
@@ -165,7 +167,7 @@ def test_t_reward_runs_imitation_guards_and_rl_reward_the_optimiser(learner):
     respectively, for a fresh and a trained learner."""
     algo, fresh, trained = learner
     # starts spread over [0, 20] (most robots inside a zone), so guards matter from step one
-    env = bicl.make(ENV, start_spread=20.0)
+    env = bicl.make(ENV, start_spread=20.0, **RADIUS)
     spread = BiCL(env, TRAIN)
     lib = jax.jit(lambda st, k: evaluate_run(spread, RunState(algo=st, key=k), HP, k))
     key = jax.random.PRNGKey(7)
@@ -180,3 +182,41 @@ def test_t_reward_runs_imitation_guards_and_rl_reward_the_optimiser(learner):
     # differ (by more than the tolerance above), and the optimiser's guards do better
     t, rl = plain["fresh"]
     assert rl > t + 1.0, plain
+
+
+# ---------------------------------------------------------------------------------------------
+# the preset's fixed ring network: robot i observes robot i + 1 (mod 5) only
+
+
+def test_ring_network_robot_ignores_unobserved_teammates():
+    """On route/N5_M4* as shipped, robot i's move depends on robots {i, i+1} (its observation)
+    and its guard also on i+2 (through the move of i+1, which eta^i receives), so moving robot
+    i+3 or i+4 leaves robot i's move, guard probabilities and guard bitwise unchanged; moving
+    i+1 changes its guard probabilities (the check can fail). A plain loop over the network's
+    rows gives the dependence sets."""
+    env = bicl.make(ENV)
+    net = np.asarray(env.params.comm_graph)
+    assert net.sum(axis=1).tolist() == [1] * 5  # each robot observes one teammate
+    algo = BiCL(env, TRAIN)
+    st = jax.jit(algo.init)(jax.random.PRNGKey(1), HP)
+
+    @jax.jit
+    def outputs(pos):
+        s = RouteState(pos=pos, t=jnp.asarray(5, jnp.int32))
+        x, y = algo.decentralised_policy(st)(s, jax.random.PRNGKey(0))
+        return x, algo.eta.probs(st.eta.params, s, x), y
+
+    base = np.asarray(BASE_POS, np.float32)
+    x0, p0, y0 = jax.device_get(outputs(base))
+    for j in range(env.n_robots):
+        pos = base.copy()
+        pos[j] += 0.7
+        x, p, y = jax.device_get(outputs(pos))
+        for i in range(env.n_robots):
+            observed = {i} | {int(k) for k in np.flatnonzero(net[i])}
+            via_moves = observed | {int(m) for k in observed for m in np.flatnonzero(net[k])}
+            if j not in via_moves:  # bitwise: robot i's inputs are bitwise the same
+                assert x[i] == x0[i] and y[i] == y0[i], (i, j)
+                np.testing.assert_array_equal(p[i], p0[i])
+            elif j != i and j in observed:
+                assert np.any(p[i] != p0[i]), (i, j)

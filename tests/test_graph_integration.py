@@ -24,7 +24,10 @@ GRAPHS = ["sparse_3_5/4", "sparse_5_15/2", "dense_3_10/1", "dense_5_15/0"]
 
 
 def spec_of(name: str) -> dict:
-    return json.loads(frozen_text(name))
+    """A frozen graph's description with the network its registered name observes through
+    (`docs/graph.md`: half the team, rounded down)."""
+    spec = json.loads(frozen_text(name))
+    return {**spec, "comm_neighbours": spec["n_robots"] // 2}
 
 
 # --------------------------------------------------------------------------------------------

@@ -226,6 +226,7 @@ ROUTE_BAD_PY = {
         st.just([[1.0, 2.0, 3.0, -1.0]]),  # negative peak
     ),
     "comm_graph": comm_graph_py(3),
+    "comm_neighbours": integer_py(low=0, high=2, none=False),  # None = no ring network
     "reward_scale": number_py(below=0.0),
 }
 ROUTE_BAD = {
@@ -264,6 +265,7 @@ GRAPH_BAD_PY = {
         number_py(below=-1e-300, inf=False, inf_words=False), st.sampled_from([-math.inf, "-inf"])
     ),
     "comm_graph": comm_graph_py(3),
+    "comm_neighbours": integer_py(low=0, high=2, none=False),
     "shaping_coef": number_py(),
     "reward_scale": number_py(below=0.0),
 }
@@ -510,7 +512,10 @@ def test_route_valid_values_keep_their_meaning():
     assert bicl.make(ROUTE, comm_graph=None).params.comm_graph is None
     assert bicl.make(ROUTE, zones=[]).n_zones == 0
     assert bicl.make(ROUTE, delta=-1.0).params.delta == -1.0  # route allows any finite delta
-    assert_same_env(bicl.make(ROUTE), bicl.make(ROUTE, **{"sensing_radius": 8.0}))
+    # the preset's network, given as a neighbour count or as the matrix it stands for
+    assert_same_env(bicl.make(ROUTE), bicl.make(ROUTE, comm_neighbours=1))
+    ring = [[0, 1, 0], [0, 0, 1], [1, 0, 0]]
+    assert_same_env(bicl.make(ROUTE), bicl.make(ROUTE, comm_graph=ring))
 
 
 @pytest.mark.parametrize(

@@ -37,6 +37,7 @@ SETTINGS = Settings(
     episodes=48,
     presets=("N3_M3",),
     alignment_preset="N3_M3",
+    observability_preset="N3_M3",
     graphs=1,
     graph_configs=("sparse_3_5",),
     # checkpoint at every evaluation point, so a cell can be rolled back to an earlier one
@@ -552,7 +553,13 @@ def test_builtin_targets_come_from_their_modules():
     import importlib
 
     names = [importlib.import_module(m).TARGET.name for m in targets.MODULES]
-    assert names == ["table1", "fig-alignment", "fig-route-baselines", "table2"]
+    assert names == [
+        "table1",
+        "fig-alignment",
+        "fig-route-baselines",
+        "table2",
+        "fig-observability",
+    ]
     assert order() == tuple(names) and tuple(TARGETS) == tuple(names)
     assert targets.choices() == (*names, "all")
     with pytest.raises(BiclError, match="exists already"):

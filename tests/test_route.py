@@ -36,6 +36,8 @@ def _state(pos, t=0) -> RouteState:
 N4 = bicl.make("route/N4_M4")
 N3 = bicl.make("route/N3_M3")
 N5S = bicl.make("route/N5_M4*")
+#: N5_M4's layout observed by a sensing radius of 3 instead of the preset's ring network
+N5R = bicl.make("route/N5_M4*", sensing_radius=3.0)
 
 
 def positions(env, n):
@@ -296,9 +298,9 @@ def test_start_spread_and_reset():
 
 
 @SETTINGS
-@given(positions(N5S, 5))
+@given(positions(N5R, 5))
 def test_observation_zeroes_unobserved_robots(pos):
-    env = N5S
+    env = N5R
     s = _state(pos)
     nb = np.asarray(env.neighbours(s))
     obs = np.asarray(env.observe(s))
@@ -353,10 +355,12 @@ def test_presets_exist_and_alias():
     for p in ROUTE_PRESETS:
         assert f"route/{p}" in names
     a, b = bicl.make("route/N5_M4*"), bicl.make("route/N5_M4s")
-    assert a.params.sensing_radius == b.params.sensing_radius
+    np.testing.assert_array_equal(a.params.comm_graph, b.params.comm_graph)
     np.testing.assert_array_equal(a.params.zones, b.params.zones)
     full = bicl.make("route/N5_M4")
-    assert a.params.sensing_radius < full.params.sensing_radius  # '*' = reduced sensing
+    # '*' = reduced sensing: one observed teammate each instead of two
+    assert np.asarray(a.params.comm_graph).sum(1).tolist() == [1] * 5
+    assert np.asarray(full.params.comm_graph).sum(1).tolist() == [2] * 5
     for name, (n, m) in {"N3_M3": (3, 3), "N4_M4": (4, 4), "N5_M4": (5, 4)}.items():
         env = bicl.make(f"route/{name}")
         assert (env.n_robots, env.n_zones) == (n, m)

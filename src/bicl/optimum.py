@@ -482,10 +482,12 @@ def _env_key(env: Environment) -> tuple:
 
 def params_digest(env: Environment) -> str:
     """SHA-256 of the environment's type, structure and parameter bytes: the table's key, so an
-    instance changed by any override never picks up another instance's optimum."""
+    instance changed by any override never picks up another instance's optimum. Parameters that
+    only change what robots observe are left out (``Environment.dynamics_only``): the
+    centralised optimum does not depend on them."""
     import hashlib
 
-    kind, tree, *leaves = _env_key(env)
+    kind, tree, *leaves = _env_key(env.dynamics_only())
     h = hashlib.sha256(f"{kind.__module__}.{kind.__qualname__}|{tree}".encode())
     for leaf in leaves:
         h.update(len(leaf).to_bytes(8, "little"))
@@ -525,7 +527,7 @@ def optimum_return(env: Environment, **limits: int) -> float | None:
     known = known_optimum(env)
     if known is not None:
         return known
-    key = (_env_key(env), tuple(sorted(limits.items())))
+    key = (_env_key(env.dynamics_only()), tuple(sorted(limits.items())))
     if key not in _VALUE_CACHE:
         try:
             _VALUE_CACHE[key] = exact_optimum(env, **limits).team_return

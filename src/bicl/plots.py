@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from pathlib import Path
 
 import matplotlib
@@ -17,6 +18,38 @@ from bicl.envs.route import RouteEnv, zone_risk  # noqa: E402
 
 def _zone_depth(zones: np.ndarray, grid: np.ndarray) -> np.ndarray:
     return np.sum((grid[:, None] >= zones[None, :, 0]) & (grid[:, None] <= zones[None, :, 2]), 1)
+
+
+def draw_comm_network(ax, graph: np.ndarray, node_size: int = 420, font_size: int = 10) -> None:
+    """Draw a fixed observation network on ``ax``: robots on a circle, an arrow ``i -> j`` for
+    every ``graph[i, j]`` (robot ``i`` observes robot ``j``)."""
+    import networkx as nx
+
+    graph = np.asarray(graph, bool)
+    g = nx.DiGraph()
+    g.add_nodes_from(range(len(graph)))
+    g.add_edges_from((int(i), int(j)) for i, j in zip(*np.nonzero(graph), strict=True))
+    pos = nx.circular_layout(g)
+    nx.draw_networkx_nodes(g, pos, ax=ax, node_size=node_size, node_color="#9ecae1")
+    nx.draw_networkx_labels(g, pos, ax=ax, font_size=font_size)
+    nx.draw_networkx_edges(
+        g, pos, ax=ax, node_size=node_size, arrowsize=8, connectionstyle="arc3,rad=0.12"
+    )
+    ax.set_axis_off()
+    ax.margins(0.2)
+
+
+def plot_comm_networks(networks: dict[str, np.ndarray], path: str | Path) -> Path:
+    """One panel per named network (``name -> bool[n, n]``), as :func:`draw_comm_network`."""
+    fig, axes = plt.subplots(1, len(networks), figsize=(2.6 * len(networks), 2.9), squeeze=False)
+    for ax, (name, graph) in zip(axes[0], networks.items(), strict=True):
+        draw_comm_network(ax, graph)
+        per = np.asarray(graph).sum(axis=1)
+        each = f"{int(per[0])}" if np.all(per == per[0]) else f"{per.min()}-{per.max()}"
+        ax.set_title(f"{name}\n{each} observed each, {int(per.sum())} links", fontsize=9)
+    fig.suptitle("who observes whom: an arrow i -> j means robot i observes robot j", fontsize=9)
+    fig.tight_layout()
+    return _save(fig, path)
 
 
 def plot_route_layout(env: RouteEnv, path: str | Path, title: str | None = None) -> Path:
@@ -67,17 +100,11 @@ def plot_route_layout(env: RouteEnv, path: str | Path, title: str | None = None)
             label = "sensing radius unlimited: every robot senses every other"
         ax.plot([mid], [y0], "o", color="dimgray", ms=5)
         ax.text(mid, y0 + top * 0.06, label, ha="center", va="bottom", fontsize=8, color="dimgray")
-    else:
+    else:  # the fixed network as an inset, above the route's start
+        inset = ax.inset_axes([0.0, 0.62, 0.2, 0.38])
+        draw_comm_network(inset, np.asarray(p.comm_graph), node_size=130, font_size=7)
         edges = int(np.asarray(p.comm_graph).sum())
-        ax.text(
-            0.01,
-            0.97,
-            f"fixed communication graph ({edges} directed links)",
-            transform=ax.transAxes,
-            va="top",
-            fontsize=8,
-            color="dimgray",
-        )
+        inset.set_title(f"who observes whom ({edges} links)", fontsize=7, color="dimgray")
     ax.set_ylim(0, top * 1.32)
     ax.set_ylabel("risk c_j(s)")
     ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7, framealpha=0.85)
@@ -281,6 +308,33 @@ def plot_graph_execution(
 
 # ---------------------------------------------------------------------------------------------
 # reproduction figures (bicl.reproduce.report)
+
+
+def plot_metric_panels(
+    series: dict[str, dict],
+    panels: Sequence[tuple[str, str]],
+    xlabel: str,
+    path: str | Path,
+    title: str | None = None,
+) -> Path:
+    """One panel per ``(metric, label)`` of ``panels``, a line per named series with its
+    confidence band as error bars. Each series is ``{"x": [...], metric: (mean, lo, hi)}``."""
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.6 * len(panels), 3.6), squeeze=False)
+    for ax, (metric, label) in zip(axes[0], panels, strict=True):
+        for k, (name, s) in enumerate(series.items()):
+            x = np.asarray(s["x"], np.float64) + 0.06 * (k - (len(series) - 1) / 2)  # no overlap
+            mean, lo, hi = (np.asarray(v, np.float64) for v in s[metric])
+            err = np.stack([mean - lo, hi - mean])
+            ax.errorbar(x, mean, yerr=np.nan_to_num(err), marker="o", ms=4, capsize=3, label=name)
+        ax.set_xlabel(xlabel, fontsize=8)
+        ax.set_ylabel(label)
+        ax.set_xticks(sorted({int(v) for s in series.values() for v in s["x"]}))
+        ax.grid(alpha=0.3)
+    axes[0][0].legend(fontsize=8)
+    if title:
+        fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    return _save(fig, path)
 
 
 def plot_alignment_panels(panels: list[dict], path: str | Path, title: str | None = None) -> Path:

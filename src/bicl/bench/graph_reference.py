@@ -40,7 +40,8 @@ class NumpyGraphEnv(gym.Env):
         self.alpha = float(spec["alpha_star"])
         self.delta = float(spec["delta"])
         self.bonus = float(spec["goal_bonus"])
-        self.hops = float(spec["sensing_hops"])
+        # unused under a fixed network, which graph_to_dict then writes instead
+        self.hops = float(spec.get("sensing_hops", "inf"))
         self.max_steps = int(spec["max_steps"])
         comm = spec.get("comm_graph")
         self.comm = None if comm is None else [[bool(c) for c in row] for row in comm]

@@ -2,7 +2,8 @@
 
 For each route preset: print the layout (zones), the naive and random teams' returns and the exact
 solver's speed, and save a layout picture ``route_<preset>.png`` (``*`` written as ``s``) into
-DIR, with ``summary.json`` holding every number. DIR must be empty or new unless ``--force``.
+DIR, with ``summary.json`` holding every number, and ``comm_networks.png``, the presets' fixed
+observation networks. DIR must be empty or new unless ``--force``.
 """
 
 from __future__ import annotations
@@ -33,6 +34,18 @@ def picture_name(env_name: str) -> str:
     return env_name.replace("/", "_").replace("*", "s") + ".png"
 
 
+def _observation(p) -> str:
+    """``observes 2 teammates each (fixed network)`` or ``sensing radius 8``."""
+    if p.comm_graph is None:
+        return f"sensing radius {p.sensing_radius:g}"
+    per = sorted({int(v) for v in p.comm_graph.sum(axis=1).tolist()})
+    return f"observes {'-'.join(map(str, per))} teammates each (fixed network)"
+
+
+#: the picture of the presets' fixed networks
+NETWORKS_PICTURE = "comm_networks.png"
+
+
 def run(args) -> int:
     """Run the demo; see the module docstring."""
     if args.episodes < 1:
@@ -59,7 +72,7 @@ def run(args) -> int:
         p = env.params
         layout = Table(
             title=f"{name}: {p.n_robots} robots, route [0, {p.length:g}], v_max {p.v_max:g}, "
-            f"sensing {p.sensing_radius:g}",
+            f"{_observation(p)}",
             title_justify="left",
         )
         for col in ("adversary", "zone start", "peak at", "zone end", "peak risk"):
@@ -96,6 +109,13 @@ def run(args) -> int:
             "picture": picture.name,
         }
     atomic_write_json(out / "summary.json", summary)
+    from bicl.plots import plot_comm_networks
+
+    networks = {
+        n: make(n).params.comm_graph for n in names if make(n).params.comm_graph is not None
+    }
+    for folder in (out, img_dir) if img_dir is not None else (out,):
+        plot_comm_networks(networks, folder / NETWORKS_PICTURE)
 
     table = Table(title=f"bicl demo summary ({args.episodes} episodes per team)")
     for col in ("preset", "naive", "random", "solver solves/s"):
@@ -105,5 +125,7 @@ def run(args) -> int:
         speed = "too large" if speed is None else f"{speed:,.0f}"
         table.add_row(name, f"{s['naive']:.2f}", f"{s['random']:.2f}", speed)
     con.print(table)
-    con.print(f"wrote {out}/summary.json and {len(summary)} layout pictures")
+    con.print(
+        f"wrote {out}/summary.json, {len(summary)} layout pictures and {NETWORKS_PICTURE}"
+    )
     return 0

@@ -42,6 +42,7 @@ import networkx as nx
 import numpy as np
 from flax import struct
 
+from bicl.envs.observation import comm_network, paper_neighbours, with_observation
 from bicl.envs.params import INT32_MAX, bool_matrix, int_table, integer, matrix, number
 from bicl.envs.protocol import DiscreteMoves, Environment, ExactSpace
 from bicl.errors import InvalidParamError, UnknownEnvError
@@ -304,6 +305,11 @@ class GraphEnv(Environment):
         )
         return self.replace(params=padded)
 
+    def dynamics_only(self) -> GraphEnv:
+        """Observation parameters cleared: the instance's key for its exact optimum."""
+        inf = jnp.asarray(jnp.inf, self.params.sensing_hops.dtype)
+        return self.replace(params=self.params.replace(sensing_hops=inf, comm_graph=None))
+
     def plot_execution(self, rollout, path, title: str) -> str:
         """The robots on the graph, step by step (``bicl.plots``)."""
         from bicl.plots import plot_graph_execution
@@ -355,6 +361,7 @@ GRAPH_DEFAULTS: dict[str, Any] = dict(
     max_steps=None,  # None = 3 * n_nodes
     sensing_hops=1,
     comm_graph=None,
+    comm_neighbours=None,
     shaping_coef=0.2,
     reward_scale=1.0 / 20.0,
 )
@@ -481,9 +488,9 @@ def make_graph(**spec: Any) -> GraphEnv:
     hops = number("sensing_hops", cfg["sensing_hops"], low=0.0, allow_inf=True, error=_E)
     shaping = number("shaping_coef", cfg["shaping_coef"], error=_E)
     scale = number("reward_scale", cfg["reward_scale"], low=0.0, low_inclusive=False, error=_E)
-    comm = cfg["comm_graph"]
+    comm = comm_network(cfg, set(spec), n_robots, "sensing_hops", _E)
     if comm is not None:  # None: neighbours within sensing_hops
-        comm = jnp.asarray(bool_matrix("comm_graph", comm, (n_robots, n_robots), error=_E))
+        comm = jnp.asarray(comm)
 
     adj_cost = np.zeros((n_nodes, n_nodes))
     edge_id = np.full((n_nodes, n_nodes), -1, np.int32)
@@ -550,7 +557,9 @@ def load_graph(path: str | os.PathLike, **overrides: Any) -> GraphEnv:
     return _from_text(text, str(path), overrides)
 
 
-def _from_text(text: str, where: str, overrides: dict[str, Any]) -> GraphEnv:
+def _from_text(
+    text: str, where: str, overrides: dict[str, Any], frozen: bool = False
+) -> GraphEnv:
     try:
         data = json.loads(text)
     except json.JSONDecodeError as err:
@@ -561,8 +570,14 @@ def _from_text(text: str, where: str, overrides: dict[str, Any]) -> GraphEnv:
         raise GraphFormatError(f"graph file {where} must hold a JSON object")
     for key in JSON_EXTRA_KEYS:
         data.pop(key, None)
+    if frozen:  # the frozen sets observe through the paper presets' ring network
+        try:
+            n = integer("n_robots", overrides.get("n_robots", data.get("n_robots")), low=1)
+            data["comm_neighbours"] = paper_neighbours(n)
+        except InvalidParamError:  # make_graph below reports it
+            pass
     try:
-        return make_graph(**{**data, **overrides})
+        return make_graph(**with_observation(data, overrides, "sensing_hops"))
     except InvalidParamError as err:  # GraphFormatError, or a validator's own error
         raise GraphFormatError(f"graph file {where}: {err}") from None
 
@@ -586,12 +601,14 @@ def graph_to_dict(env: GraphEnv, *, task_params: bool = True) -> dict[str, Any]:
             delta=_plain(p.delta),
             goal_bonus=_plain(p.goal_bonus),
             max_steps=p.max_steps,
-            sensing_hops=_plain(p.sensing_hops),
             shaping_coef=_plain(p.shaping_coef),
             reward_scale=p.reward_scale,
         )
+        # one observation model: a fixed network, or the sensing range
         if p.comm_graph is not None:
             out["comm_graph"] = np.asarray(p.comm_graph).astype(int).tolist()
+        else:
+            out["sensing_hops"] = _plain(p.sensing_hops)
     return out
 
 
@@ -655,7 +672,7 @@ def _graph_factory(preset: str | None, **overrides: Any) -> GraphEnv:
         return load_graph(path, **overrides)
     if "path" in overrides:
         raise InvalidParamError("give either a frozen graph name or path=, not both")
-    return _from_text(frozen_text(preset), f"graph/{preset}", overrides)
+    return _from_text(frozen_text(preset), f"graph/{preset}", overrides, frozen=True)
 
 
 def _graph_names() -> list[str]:

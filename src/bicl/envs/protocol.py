@@ -205,6 +205,13 @@ class Environment(struct.PyTreeNode, abc.ABC):
         and return the report's heading for it, or None (the default): no drawing."""
         return None
 
+    def dynamics_only(self) -> Environment:
+        """The same instance with every parameter that only changes what robots observe set
+        to one fixed value. Observations do not enter the centralised optimum, so instances
+        that differ only in them share one entry of the shipped optima table
+        (``bicl.optimum.params_digest``). Default: the task itself (every parameter counts)."""
+        return self
+
     def padded_to(self, group: Sequence[Environment]) -> Environment:
         """This instance brought to the common array shapes of ``group`` (instances of the same
         task, this one among them) without changing its dynamics or rewards, so the group's

@@ -23,7 +23,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from bicl.envs.params import INT32_MAX, bool_matrix, integer, matrix, number
+from bicl.envs.observation import comm_network, paper_neighbours, with_observation
+from bicl.envs.params import INT32_MAX, integer, matrix, number
 from bicl.envs.protocol import ContinuousMoves, Environment, ExactSpace
 from bicl.errors import InvalidParamError
 
@@ -234,6 +235,11 @@ class RouteEnv(Environment):
         label = f"integer velocities 0..{n_vel - 1}"
         return ExactSpace(vals, cand, ok, make_state, local_index, label)
 
+    def dynamics_only(self) -> RouteEnv:
+        """Observation parameters cleared: the instance's key for its exact optimum."""
+        params = self.params.replace(sensing_radius=math.inf, comm_graph=None)
+        return self.replace(params=params)
+
     def plot_execution(self, rollout, path, title: str) -> str:
         """Position against time, coloured by guard target (``bicl.plots``)."""
         from bicl.plots import plot_route_trajectory
@@ -263,6 +269,7 @@ ROUTE_DEFAULTS: dict[str, Any] = dict(
     sensing_radius=math.inf,
     zones=[[4.0, 9.0, 14.0, 2.5], [10.0, 15.0, 20.0, 2.5], [16.0, 21.0, 26.0, 2.5]],
     comm_graph=None,
+    comm_neighbours=None,
     max_steps=60,
     reward_scale=1.0 / 20.0,
 )
@@ -305,9 +312,9 @@ def make_route(**overrides: Any) -> RouteEnv:
             )
         if peak < 0:
             raise InvalidParamError(f"zones[{j}] peak value must be >= 0, got {peak}")
-    graph = cfg["comm_graph"]
+    graph = comm_network(cfg, set(overrides), n, "sensing_radius", InvalidParamError)
     if graph is not None:  # None: neighbours within sensing_radius
-        graph = jnp.asarray(bool_matrix("comm_graph", graph, (n, n)))
+        graph = jnp.asarray(graph)
     params = RouteParams(
         n_robots=n,
         max_steps=max_steps,
@@ -363,12 +370,15 @@ def _scaled(zones: list[list[float]], factor: float) -> list[list[float]]:
 # Shaping is potential-based and only changes the training signal, never a reported return.
 _PRESET_COMMON: dict[str, Any] = dict(shaping_coef=1.0)
 
+# The paper presets observe through a fixed ring network (`bicl.envs.observation`): each robot
+# receives the states of its next ``comm_neighbours`` teammates, half the team rounded down, and
+# N5_M4* ("reduced sensing") one teammate instead of two. The large teams keep a sensing radius.
+# An observation parameter given by the user replaces the preset's model (``with_observation``).
 ROUTE_PRESETS: dict[str, dict[str, Any]] = {
-    "N3_M3": dict(n_robots=3, zones=_M3, sensing_radius=8.0),
-    "N4_M4": dict(n_robots=4, zones=_M4, sensing_radius=8.0),
-    "N5_M4": dict(n_robots=5, zones=_M4, sensing_radius=8.0),
-    # reduced sensing: each robot sees only robots within 3 length units
-    "N5_M4*": dict(n_robots=5, zones=_M4, sensing_radius=3.0),
+    "N3_M3": dict(n_robots=3, zones=_M3, comm_neighbours=paper_neighbours(3)),
+    "N4_M4": dict(n_robots=4, zones=_M4, comm_neighbours=paper_neighbours(4)),
+    "N5_M4": dict(n_robots=5, zones=_M4, comm_neighbours=paper_neighbours(5)),
+    "N5_M4*": dict(n_robots=5, zones=_M4, comm_neighbours=1),
     "N10_M4": dict(n_robots=10, zones=_scaled(_M4, 0.5), sensing_radius=8.0),
     "N20_M6": dict(n_robots=20, zones=_scaled(_M6, 0.25), sensing_radius=8.0),
 }
@@ -384,7 +394,12 @@ def _route_factory(preset: str | None, **overrides: Any) -> RouteEnv:
     if key not in ROUTE_PRESETS:
         names = ", ".join(f"route/{k}" for k in ROUTE_PRESETS)
         raise UnknownEnvError(f"unknown route preset {preset!r}; presets: {names}")
-    return make_route(**{**_PRESET_COMMON, **ROUTE_PRESETS[key], **overrides})
+    preset = {**_PRESET_COMMON, **ROUTE_PRESETS[key]}
+    n = overrides.get("n_robots")
+    if isinstance(n, int) and not isinstance(n, bool) and n >= 1 and "comm_neighbours" in preset:
+        # another team size keeps the preset's neighbour count, capped at the teammates there
+        preset["comm_neighbours"] = min(preset["comm_neighbours"], n - 1)
+    return make_route(**with_observation(preset, overrides, "sensing_radius"))
 
 
 def _route_names() -> list[str]:

@@ -88,6 +88,7 @@ class Settings:
     config: Mapping[str, Any] | None = None  # extra runner config for every cell (tests, tuning)
     overrides: Mapping[str, Any] | None = None  # environment parameters of every cell (tests)
     alignment_preset: str = "N4_M4"  # the alignment figure's preset (the paper's: N4_M4)
+    observability_preset: str = "N5_M4"  # the observability figure's preset
 
     def resolved_seeds(self) -> int:
         return self.seeds if self.seeds is not None else (QUICK.seeds if self.quick else 3)

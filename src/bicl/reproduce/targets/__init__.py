@@ -33,7 +33,8 @@ __all__ = [
 #: the target modules, in the report's order. ``all`` runs them in this order too: table1 first,
 #: so that fig-alignment and the Bi-CL cells of fig-route-baselines can reuse its run directories
 MODULES: tuple[str, ...] = tuple(
-    f"{__name__}.{m}" for m in ("table1", "fig_alignment", "fig_route_baselines", "table2")
+    f"{__name__}.{m}"
+    for m in ("table1", "fig_alignment", "fig_route_baselines", "table2", "fig_observability")
 )
 #: name -> target, in the order they were registered
 TARGETS: dict[str, Target] = {}
