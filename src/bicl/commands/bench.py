@@ -228,6 +228,73 @@ def _group_rows(r: dict) -> list[tuple[str, str]]:
     ]
 
 
+def _scale_args(p) -> None:
+    p.add_argument(
+        "--presets",
+        nargs="+",
+        default=["N3_M3", "N4_M4", "N5_M4", "N5_M4*"],
+        help="route presets of the grid (N3_M3 N4_M4 N5_M4 N5_M4*); --env is not used",
+    )
+    p.add_argument(
+        "--algos", nargs="+", default=["bicl", "maddpg"], help="one cell per preset and algorithm"
+    )
+    p.add_argument("--seeds", type=int, default=2, help="runs per cell (2)")
+    p.add_argument("--episodes", type=int, default=64, help="episodes per run (64)")
+    p.add_argument("--eval-every", type=int, default=16, help="episodes between evaluations (16)")
+    p.add_argument("--cpus", type=int, default=2, help="CPUs of the local Ray cluster (2)")
+    p.add_argument(
+        "--cpus-per-block",
+        type=float,
+        default=None,
+        help="CPUs each Ray task asks for (default: one per device of the layout)",
+    )
+    p.add_argument(
+        "--kill-one", action="store_true", help="SIGKILL one worker mid-grid (no cell may be lost)"
+    )
+
+
+def _scale_run(env, args) -> dict:
+    from bicl.bench.scale import bench_scale
+    from bicl.errors import BiclError
+    from bicl.scale.ray_backend import require_ray
+
+    require_ray()  # a missing Ray is a one-line error before the in-process half runs
+    if args.seeds < 1 or args.cpus < 1 or args.eval_every < 1:
+        raise BiclError("--seeds, --cpus and --eval-every must be >= 1")
+    if args.episodes < args.eval_every or args.episodes % args.eval_every:
+        raise BiclError(
+            f"--episodes must be a positive multiple of --eval-every ({args.eval_every}), "
+            f"got {args.episodes}"
+        )
+    return bench_scale(
+        presets=tuple(args.presets),
+        algos=tuple(args.algos),
+        seeds=args.seeds,
+        episodes=args.episodes,
+        eval_every=args.eval_every,
+        cpus=args.cpus,
+        cpus_per_block=args.cpus_per_block,
+        kill_one=args.kill_one,
+    )
+
+
+def _scale_rows(r: dict) -> list[tuple[str, str]]:
+    grid = f"{r['cells']} cells x {r['runs_per_cell']} runs x {r['episodes']} episodes"
+    rows = [
+        (f"in process, {grid}", f"{r['local_wall_s']:.1f} s"),
+        (
+            f"Ray, local {r['cpus']}-CPU cluster, {r['cpus_per_block']:g} per task (start incl.)",
+            f"{r['ray_wall_s']:.1f} s (start {r['ray_start_s']:.1f} s)",
+        ),
+        ("ratio (Ray / in process)", f"{r['ratio']:.2f}"),
+        ("params_sha256 identical in every cell", "yes" if r["params_match"] else "NO"),
+        ("summaries and metrics identical", "yes" if r["summaries_match"] else "NO"),
+    ]
+    if r["killed"] is not None or r.get("cells_lost"):
+        rows.append(("worker killed mid-grid; cells lost", f"{r['cells_lost']}"))
+    return rows
+
+
 TARGETS: dict[str, Benchmark] = {
     "env": Benchmark(
         "steps/s of the batched jitted env vs a plain Python/NumPy Gymnasium-style env",
@@ -263,6 +330,13 @@ TARGETS: dict[str, Benchmark] = {
         _group_args,
         _group_run,
         _group_rows,
+    ),
+    "scale": Benchmark(
+        "a small reproduce grid in process and on a local Ray cluster: walls, ratio, hashes",
+        "route/N3_M3",
+        _scale_args,
+        _scale_run,
+        _scale_rows,
     ),
     "solver-scaling": Benchmark(
         "approximate vs exact lower level by team size: solves/s and gap to exact",

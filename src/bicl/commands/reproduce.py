@@ -4,6 +4,7 @@
     bicl reproduce all --quick                      # a smoke run of every target
     bicl reproduce table2 --graphs 5                # 5 of the 15 frozen graphs per configuration
     bicl reproduce all --report-only                # rebuild the reports from finished cells
+    bicl reproduce table2 --backend ray [--address HEAD:6379]   # one Ray task per cell
 
 Running the same command again skips finished cells and resumes interrupted ones. Exit codes:
 0 done; 1 a cell failed with an error (the rest ran; its traceback is in grid.json); 2 bad input
@@ -17,6 +18,7 @@ import os
 from pathlib import Path
 
 from bicl.errors import BiclError
+from bicl.scale.cli import add_backend_arguments, backend_of
 
 
 def add_parser(subparsers) -> None:
@@ -83,6 +85,7 @@ def add_parser(subparsers) -> None:
     extras.add_argument("--no-extras", dest="extras", action="store_false")
     p.add_argument("--report-only", action="store_true", help="train nothing; rebuild the reports")
     p.add_argument("--no-progress", action="store_true", help="no progress bar / log lines")
+    add_backend_arguments(p, "one cell")
     p.set_defaults(func=run)
 
 
@@ -104,6 +107,7 @@ def run(args) -> int:
     import sys
 
     from bicl.reproduce import Settings, reproduce
+    from bicl.reproduce.run import use_backend
     from bicl.training.runner import TrainingInterrupted
 
     for name in ("seeds", "episodes", "graphs"):
@@ -124,24 +128,34 @@ def run(args) -> int:
         graph_configs=tuple(args.graph_configs) if args.graph_configs else None,
     )
     out = args.out or ("runs/reproduce-quick" if args.quick else "runs/reproduce")
+    backend = None if args.report_only else backend_of(args)  # before anything is written
     _compilation_cache()
     try:
-        result = reproduce(
-            args.target,
-            out,
-            settings,
-            force=args.force,
-            progress=not args.no_progress,
-            extras=args.extras,
-            report_only=args.report_only,
-        )
+        with use_backend(backend):
+            result = reproduce(
+                args.target,
+                out,
+                settings,
+                force=args.force,
+                progress=not args.no_progress,
+                extras=args.extras,
+                report_only=args.report_only,
+            )
     except TrainingInterrupted as err:
+        if backend is not None:  # no checkpoint of a running cell: it starts again
+            sys.stderr.write(
+                f"bicl: {err.message}; run the same bicl reproduce command again to continue\n"
+            )
+            return 130
         # the runner's own hint (bicl train --resume) would resume one cell, not the grid
         sys.stderr.write(
             f"bicl: {err.message.split(';')[0]}; checkpoint saved; run the same bicl reproduce "
             "command again to continue (finished cells are kept)\n"
         )
         return 130
+    finally:
+        if backend is not None:
+            backend.shutdown()
     report = result["report"]
     if "REPORT.md" not in report:
         sys.stderr.write(f"bicl: nothing to report yet in {out}\n")

@@ -5,6 +5,7 @@
         --set v_max=2 --config eval_every=400 --config ddpg.actor_lr=5e-4
     bicl train --env graph/dense_3_10/0 --algo qmix --seeds 3 --out runs/qmix   # no --c
     bicl train --resume runs/n3 [--episodes 8000]
+    bicl train --env route/N3_M3 --c 0 10 --out runs/n3 --backend ray [--address HEAD:6379]
 
 Exit codes: 0 done; 2 bad input (one line, nothing written); 3 training diverged (NaN/inf; the
 last good checkpoint is kept); 130 interrupted (a checkpoint was saved; resume it).
@@ -18,6 +19,7 @@ from typing import Any
 
 from bicl.commands.common import add_set_argument, console, parse_key_values, parse_overrides
 from bicl.errors import BiclError
+from bicl.scale.cli import add_backend_arguments, backend_of
 from bicl.training.config import c_grid
 from bicl.training.report import rich_table
 from bicl.training.runner import TrainingDiverged, TrainingInterrupted, resume, train
@@ -75,6 +77,7 @@ def add_parser(subparsers) -> None:
     p.add_argument("--force", action="store_true", help="reuse a non-empty --out")
     p.add_argument("--resume", metavar="DIR", help="continue the run in DIR")
     p.add_argument("--no-progress", action="store_true", help="no progress bar or log lines")
+    add_backend_arguments(p, "the plan (one block)")
     p.set_defaults(func=run)
 
 
@@ -95,6 +98,7 @@ def _print_outcome(results) -> None:
 def run(args) -> int:
     """Run ``bicl train``; see the module docstring."""
     progress = not args.no_progress
+    backend = backend_of(args)  # a missing Ray fails here, before anything is written
     try:
         if args.resume is not None:
             extra = [
@@ -117,7 +121,9 @@ def run(args) -> int:
                     f"--resume continues a run with its own configuration; {extra[0]} is not "
                     "allowed with it (only --episodes, --no-progress)"
                 )
-            results = resume(args.resume, episodes=args.episodes, progress=progress)
+            results = resume(
+                args.resume, episodes=args.episodes, progress=progress, backend=backend
+            )
         else:
             if not args.env:
                 raise BiclError("--env is required (or --resume DIR)")
@@ -138,6 +144,7 @@ def run(args) -> int:
                 config=parse_config(args.configs),
                 force=args.force,
                 progress=progress,
+                backend=backend,
             )
     except TrainingDiverged as err:
         sys.stderr.write(f"bicl: error: {err}\n")
@@ -145,5 +152,8 @@ def run(args) -> int:
     except TrainingInterrupted as err:
         sys.stderr.write(f"bicl: {err}\n")
         return 130
+    finally:
+        if backend is not None:
+            backend.shutdown()
     _print_outcome(results)
     return 0

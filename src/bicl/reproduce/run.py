@@ -25,6 +25,8 @@ what each cell did, with its wall time.
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import dataclasses
 import datetime
 import json
@@ -32,7 +34,7 @@ import os
 import threading
 import time
 import traceback
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -313,6 +315,23 @@ def _write_manifests(out: Path, targets: Sequence[Target], records: list[dict], 
         )
 
 
+#: the backend :func:`run_grid` trains on when given none (None: this process); set for a block
+#: of code with :func:`use_backend`, which is how ``bicl reproduce --backend ray`` reaches the
+#: grid through :func:`bicl.reproduce.reproduce`
+_BACKEND: contextvars.ContextVar[Any] = contextvars.ContextVar("bicl_grid_backend", default=None)
+
+
+@contextlib.contextmanager
+def use_backend(backend: Any) -> Iterator[None]:
+    """Within the block, :func:`run_grid` trains on ``backend`` (e.g. a
+    :class:`bicl.scale.ray_backend.RayBackend`; None: in this process)."""
+    token = _BACKEND.set(backend)
+    try:
+        yield
+    finally:
+        _BACKEND.reset(token)
+
+
 def run_grid(
     targets: Sequence[Target],
     settings: Settings,
@@ -320,8 +339,13 @@ def run_grid(
     *,
     force: bool = False,
     progress: bool = True,
+    backend: Any = None,
 ) -> GridResult:
     """Train every cell of ``targets`` into ``out`` (see the module docstring).
+
+    ``backend`` (default: :func:`use_backend`'s, else None = in this process) runs the cells
+    elsewhere, as blocks: :func:`bicl.scale.grid.run_plans`, which writes the same run
+    directories (``docs/scale.md``).
 
     A cell that diverges (``TrainingDiverged``) or fails with any other error is recorded (the
     error's traceback in ``grid.json``) and the grid goes on; running the command again retries
@@ -339,6 +363,11 @@ def run_grid(
     for p in plans:
         if p.status in ("new", "restart", "resume"):
             runner.resolve(**p.cell.train_kwargs())
+    backend = backend if backend is not None else _BACKEND.get()
+    if backend is not None:
+        from bicl.scale.grid import run_plans
+
+        return run_plans(plans, targets, settings, out, same, backend, progress)
     bar = GridProgress(plans, progress)
     records: list[dict] = []
     diverged: dict[str, str] = {}

@@ -86,6 +86,7 @@ def train(
     out: str | Path,
     force: bool = False,
     progress: bool = True,
+    backend: Any = None,
     **settings: Any,
 ) -> Results:
     """Train ``algo`` on ``env`` for every run (Bi-CL: every (seed, c) pair; a baseline: every
@@ -100,12 +101,19 @@ def train(
         settings: the training, as :func:`resolve` takes it: ``c`` (Bi-CL's c value or grid;
             none for a baseline), ``seeds``, ``seed``, ``episodes``, ``overrides`` (environment
             parameters), ``config`` (TrainConfig / HParams / runner / dotted algorithm fields).
+        backend: None (here, in this process) or a backend that trains the plan elsewhere,
+            e.g. :class:`bicl.scale.ray_backend.RayBackend`; same run directory, same results
+            (``docs/scale.md``).
 
     Raises:
         BiclError: bad input (nothing written).
         TrainingDiverged: a NaN/inf metric; the last good checkpoint is kept.
         TrainingInterrupted: Ctrl-C; a checkpoint of the last completed chunk is saved.
     """
+    if backend is not None:
+        from bicl.scale.train import train_on
+
+        return train_on(backend, env, algo, out=out, force=force, progress=progress, **settings)
     plan = resolve(env, algo, **settings)
     out = check_new_run_dir(out, force)
     config_json = plan_config(plan)
@@ -138,9 +146,16 @@ def load_run(out: str | Path, episodes: int | None = None) -> tuple[Plan, Any, l
     return plan, runs, history, cfg
 
 
-def resume(out: str | Path, episodes: int | None = None, progress: bool = True) -> Results:
+def resume(
+    out: str | Path, episodes: int | None = None, progress: bool = True, backend: Any = None
+) -> Results:
     """Continue the run in ``out`` from its latest checkpoint up to ``episodes`` (default: the
-    budget in its config.json). Ends bit-identical to an uninterrupted run of that length."""
+    budget in its config.json). Ends bit-identical to an uninterrupted run of that length.
+    ``backend``: as for :func:`train`."""
+    if backend is not None:
+        from bicl.scale.train import resume_on
+
+        return resume_on(backend, out, episodes, progress)
     out = Path(out)
     plan, runs, history, cfg = load_run(out, episodes)
     done = history[-1]["episode"]
