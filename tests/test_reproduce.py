@@ -29,7 +29,7 @@ from bicl.reproduce.claims import spearman
 from bicl.reproduce.extras import extras_key
 from bicl.reproduce.report import build_report
 from bicl.reproduce.targets import TARGETS, order
-from bicl.reproduce.targets.table1 import claims_table1
+from bicl.reproduce.targets.table1 import claims_reduced_sensing, claims_table1
 from bicl.stats import bootstrap_ci
 
 SETTINGS = Settings(
@@ -343,6 +343,29 @@ def test_table1_verdicts_follow_the_numbers():
     assert [c.verdict for c in flipped] == ["did not hold", "did not hold"] * 2
     assert "Spearman" in flipped[0].evidence[0]
     assert claims_table1([])[0].verdict.startswith("not checked")
+
+
+def test_reduced_sensing_verdict_follows_the_numbers():
+    """The paper's N5_M4* numbers against N5_M4 hold; swapping the presets does not; a missing
+    preset is not checked."""
+    from bicl.reproduce.targets.table1 import PAPER_TABLE1
+
+    def rows(star, full):
+        out = []
+        for preset, paper in (("N5_M4*", star), ("N5_M4", full)):
+            for k, c in enumerate((0.0, 1.0, 5.0, 10.0, 50.0)):
+                g = PAPER_TABLE1[paper]["r_gap"][k]
+                t = PAPER_TABLE1[paper]["t_reward"][k]
+                ci = {"r_gap_mean": g, "r_gap_ci_lo": g - 0.5, "r_gap_ci_hi": g + 0.5}
+                out.append({"preset": preset, "c": c, "t_reward_mean": t, **ci})
+        return out
+
+    (paper,) = claims_reduced_sensing(rows("N5_M4*", "N5_M4"))
+    assert paper.verdict == "held" and "6.54" in paper.evidence[1]
+    (swapped,) = claims_reduced_sensing(rows("N5_M4", "N5_M4*"))
+    assert swapped.verdict == "did not hold"
+    (missing,) = claims_reduced_sensing(rows("N5_M4*", "N5_M4")[:5])
+    assert missing.verdict.startswith("not checked")
 
 
 def test_ranks_average_ties():

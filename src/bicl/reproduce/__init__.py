@@ -41,13 +41,16 @@ def reproduce(
     extras: bool | None = None,
     report_only: bool = False,
     command: str | None = None,
+    backend: Any = None,
 ) -> dict[str, Any]:
     """Run ``target`` (a target name or ``all``) into ``out`` and write its report.
 
     ``extras`` (exact optimum, reference teams, env throughput per environment; computed here for
     every cell with results, cached in ``OUT/extras.json``, then handed to the report) default to
     on for full runs and off for ``quick`` ones, which use the cache as it stands;
-    ``report_only`` trains nothing and rebuilds the reports from the cells already there.
+    ``report_only`` trains nothing and rebuilds the reports from the cells already there;
+    ``backend`` trains the cells elsewhere (a ``bicl.scale.ray_backend.RayBackend``,
+    `docs/scale.md`; None: in this process).
     Returns ``{"grid": GridResult | None, "report": build_report's result, "info": the
     invocation record}``. Raises ``BiclError`` for bad input or missing algorithms before
     anything is written.
@@ -68,7 +71,7 @@ def reproduce(
     grid = None
     if not report_only:
         check_algorithms(targets)
-        grid = run_grid(targets, settings, out, force=force, progress=progress)
+        grid = run_grid(targets, settings, out, force=force, progress=progress, backend=backend)
     info = {
         "command": command or " ".join(["bicl", *sys.argv[1:]]),
         "target": target,

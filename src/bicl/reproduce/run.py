@@ -332,6 +332,20 @@ def use_backend(backend: Any) -> Iterator[None]:
         _BACKEND.reset(token)
 
 
+def cell_record(p: CellPlan) -> dict:
+    """The ``grid.json`` record of planned cell ``p`` before it runs (``wall_s`` 0)."""
+    return {
+        "target": p.cell.target,
+        "cell": p.cell.name,
+        "status": p.status,
+        "source": p.source,
+        "from_episode": p.done_episodes,
+        "episodes": p.cell.episodes,
+        "runs": p.cell.runs,
+        "wall_s": 0.0,
+    }
+
+
 def run_grid(
     targets: Sequence[Target],
     settings: Settings,
@@ -376,16 +390,7 @@ def run_grid(
     try:
         for i, p in enumerate(plans):
             run_dir = out / p.cell.path
-            record = {
-                "target": p.cell.target,
-                "cell": p.cell.name,
-                "status": p.status,
-                "source": p.source,
-                "from_episode": p.done_episodes,
-                "episodes": p.cell.episodes,
-                "runs": p.cell.runs,
-                "wall_s": 0.0,
-            }
+            record = cell_record(p)
             records.append(record)
             if p.status in ("done", "reuse"):
                 if p.status == "reuse" and locate(p.cell, out, settings, same[p.cell.path]) is None:

@@ -21,7 +21,14 @@ from pathlib import Path
 from typing import Any
 
 from bicl.reproduce.experiments import Settings
-from bicl.reproduce.run import CellPlan, GridProgress, GridResult, _write_manifests, locate
+from bicl.reproduce.run import (
+    CellPlan,
+    GridProgress,
+    GridResult,
+    _write_manifests,
+    cell_record,
+    locate,
+)
 from bicl.reproduce.targets import Target
 from bicl.scale.blocks import Block, install_run_dir, resume_block
 
@@ -33,19 +40,6 @@ def cell_block(p: CellPlan, run_dir: Path) -> Block:
     if p.status == "resume":
         return resume_block(run_dir, p.cell.episodes)
     return Block(mode="train", shown_as=str(run_dir), kwargs=p.cell.train_kwargs())
-
-
-def _record(p: CellPlan) -> dict:
-    return {
-        "target": p.cell.target,
-        "cell": p.cell.name,
-        "status": p.status,
-        "source": p.source,
-        "from_episode": p.done_episodes,
-        "episodes": p.cell.episodes,
-        "runs": p.cell.runs,
-        "wall_s": 0.0,
-    }
 
 
 def _failure(err: BaseException) -> tuple[str, str]:
@@ -69,7 +63,7 @@ def run_plans(
     """Train ``plans``' cells on ``backend`` into ``out`` (see the module docstring)."""
     from bicl.training.runner import TrainingInterrupted
 
-    records = [_record(p) for p in plans]
+    records = [cell_record(p) for p in plans]
     finished: set[int] = set()
     diverged: dict[str, str] = {}
     failed: dict[str, str] = {}

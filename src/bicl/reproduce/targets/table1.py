@@ -240,6 +240,31 @@ def claims_table1(rows: Sequence[dict]) -> list[Claim]:
     ]
 
 
+def claims_reduced_sensing(rows: Sequence[dict]) -> list[Claim]:
+    """Reduced sensing costs (the paper's N5_M4* rows against N5_M4): a lower T-Reward at every
+    c, and a larger R-Gap at c = 0, its CI above N5_M4's."""
+    text = (
+        "reduced sensing (N5_M4*) is below N5_M4 at every c, with a larger R-Gap at c = 0 "
+        "(CIs apart)"
+    )
+    star = {r["c"]: r for r in select(rows, preset="N5_M4*")}
+    full = {r["c"]: r for r in select(rows, preset="N5_M4")}
+    cs = [c for c in TABLE1_C if c in star and c in full]
+    if 0.0 not in cs:
+        return [Claim("table1", text, "not checked (a cell is missing)", [])]
+    below = [star[c]["t_reward_mean"] < full[c]["t_reward_mean"] for c in cs]
+    wider = star[0.0]["r_gap_ci_lo"] > full[0.0]["r_gap_ci_hi"]
+    ev = [
+        "T-Reward N5_M4* vs N5_M4: "
+        + ", ".join(
+            f"c={c:g} {star[c]['t_reward_mean']:.2f} vs {full[c]['t_reward_mean']:.2f}" for c in cs
+        ),
+        f"R-Gap at c=0: N5_M4* {mean_ci(star[0.0], 'r_gap')} vs N5_M4 "
+        f"{mean_ci(full[0.0], 'r_gap')}",
+    ]
+    return [Claim("table1", text, verdict([all(below) and wider]), ev)]
+
+
 TARGET = Target(
     name="table1",
     title="Table I: T-Reward and R-Gap of Bi-CL for each penalty scale c (route task)",
@@ -250,5 +275,5 @@ TARGET = Target(
     files={"table1.md": (), "table1.tex": ()},
     write=write,
     section=section,
-    claims=lambda results: claims_table1(results.rows),
+    claims=lambda results: claims_table1(results.rows) + claims_reduced_sensing(results.rows),
 )
