@@ -138,8 +138,11 @@ def test_bound_matches_a_brute_force_over_the_unobserved_robot():
     assert b.per_robot[0] == pytest.approx(np.mean(exact), abs=0.03)
 
 
-def test_fitted_eta_never_beats_the_bound():
-    env = make_route(**TINY, comm_neighbours=0)
+@pytest.mark.parametrize("model", [{"comm_neighbours": 0}, {"sensing_radius": 1.5}])
+def test_fitted_eta_never_beats_the_bound(model):
+    """Also under a radius, where completions that would be seen are dropped, so anchors keep
+    different numbers of them (each anchor still weighs 1 on both sides)."""
+    env = make_route(**TINY, **model)
     b = imitation_bound(env, episodes=2, draws=32, fit_steps=300)
     assert b.trained_accuracy is not None and 0.3 < b.trained_accuracy <= b.accuracy + 1e-6
 

@@ -206,12 +206,16 @@ def _chunk(size: int) -> int:
 
 def _fit(env, imitation: Imitation, samples, steps: int, key: jax.Array) -> float:
     """Accuracy of ``eta``'s robot-``i`` networks fitted to robot ``i``'s consistent
-    completions (every robot's completions train its own network), on those completions."""
+    completions (every robot's completions train its own network), on those completions, each
+    (anchor, robot) weighing 1 as in the bound; minibatches draw completions uniformly."""
     states, xs, y_robot, oks = samples  # leading axes [A, n, draws]
     flat = jax.tree.map(lambda a: a.reshape(-1, *a.shape[3:]), states)
     xs = xs.reshape(-1, xs.shape[-1])
     robot = jnp.broadcast_to(jnp.arange(env.n_robots)[None, :, None], y_robot.shape).reshape(-1)
-    y_robot, w = y_robot.reshape(-1), oks.reshape(-1).astype(jnp.float32)
+    # every (anchor, robot) weighs 1, shared by its consistent completions, as in the bound
+    w = oks.astype(jnp.float32)
+    w = (w / w.sum(axis=-1, keepdims=True)).reshape(-1)
+    y_robot = y_robot.reshape(-1)
     opt = optax.adam(imitation.cfg.lr)
 
     size = int(y_robot.shape[0])
@@ -224,7 +228,7 @@ def _fit(env, imitation: Imitation, samples, steps: int, key: jax.Array) -> floa
     def loss(params, rows):
         logp = jax.nn.log_softmax(logits(params, rows), axis=-1)
         nll = -jnp.take_along_axis(logp, y_robot[rows][:, None], axis=-1)[:, 0]
-        return jnp.sum(nll * w[rows]) / jnp.maximum(jnp.sum(w[rows]), 1.0)
+        return jnp.sum(nll * w[rows]) / (jnp.sum(w[rows]) + 1e-12)
 
     @jax.jit
     def fit(key):
