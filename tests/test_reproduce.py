@@ -187,7 +187,9 @@ def test_report_sections_and_computed_verdicts(grid):
         assert f"## {TARGETS[name].title}" in text
     assert "| N3_M3 | 0 |" in text and "51.83" in text  # ours beside the paper's
     claims = [line for line in text.splitlines() if line.startswith("| table1 |")]
-    assert len(claims) == 4
+    assert len(claims) == 5
+    # the grid has N3_M3 only: the reduced-sensing claim (N5_M4* vs N5_M4) cannot be checked
+    assert "**not checked (a cell is missing)**" in claims[-1] and "N5_M4*" in claims[-1]
     allowed = ("held", "did not hold", "partly held", "not checked")
     for line in claims:
         verdict = line.split("**")[1]
