@@ -142,3 +142,26 @@ def test_actor_value_is_the_first_critic(twin):
         grad = jax.grad(lambda cp: ddpg.q(cp, s, batch.extra[0]))(st.critic)
         assert all(float(jnp.abs(g[1]).max()) == 0.0 for g in jax.tree.leaves(grad))
         assert any(float(jnp.abs(g[0]).max()) > 0.0 for g in jax.tree.leaves(grad))
+
+
+def test_target_smoothing_adds_clipped_noise_to_the_target_velocities():
+    env, ddpg = _learner(twin_critic=True, policy_delay=1, target_noise=0.3, target_noise_clip=0.1)
+    feats = jnp.array([[[0.95], [-0.2], [0.0]]] * 200)  # [B, n, 1]
+    out = np.asarray(ddpg._smooth(feats, jax.random.PRNGKey(3)))
+    eps = out - np.asarray(feats)
+    # noise within +-clip, the result within the velocity range, and the clip reached
+    # (std 0.3 against a clip of 0.1: most draws are clipped)
+    assert np.all(np.abs(eps) <= 0.1 + 1e-6) and np.all(np.abs(out) <= 1.0)
+    assert np.isclose(np.abs(eps[:, 1:]), 0.1).mean() > 0.5
+    assert np.all(out[:, 0] <= 1.0) and np.any(np.isclose(out[:, 0], 1.0))
+
+    # the TD target uses the smoothed features: the reported loss moves, and off is unchanged
+    st = ddpg.init(jax.random.PRNGKey(0))
+    batch = _batch(env, jax.random.PRNGKey(1))
+    _, smoothed = ddpg.update(st, batch, jax.random.PRNGKey(2))
+    _, plain_ddpg = _learner(twin_critic=True, policy_delay=1)
+    _, plain = plain_ddpg.update(st, batch, jax.random.PRNGKey(2))
+    assert float(smoothed["critic_loss"]) != float(plain["critic_loss"])
+    _, zero_ddpg = _learner(twin_critic=True, policy_delay=1, target_noise=0.0)
+    _, zero = zero_ddpg.update(st, batch, jax.random.PRNGKey(2))
+    assert float(zero["critic_loss"]) == float(plain["critic_loss"])

@@ -51,6 +51,7 @@ class GumbelGuardCodec:
         self.temperature, self.straight_through = temperature, straight_through
         self.raw_dim = self.velocity.raw_dim + env.n_guards
         self.feature_dim = self.velocity.feature_dim + env.n_guards
+        self.velocity_dim = self.velocity.feature_dim
 
     def _split(self, raw):
         d = self.velocity.raw_dim

@@ -31,6 +31,7 @@ class DDPGCodec(Protocol):
 
     raw_dim: int  # actor output width per robot
     feature_dim: int  # critic feature width per robot
+    velocity_dim: int  # leading feature columns that are velocities in [-1, 1]
 
     def features(self, env: Environment, state: Any, raw: jax.Array, key: jax.Array):
         """Differentiable critic features [n, feature_dim] of the actor output (policy)."""
@@ -49,6 +50,7 @@ class VelocityCodec:
 
     raw_dim = 1
     feature_dim = 1
+    velocity_dim = 1  # the leading feature columns that are velocities (target smoothing)
 
     def __init__(self, env: Environment):
         space = env.move_space
@@ -102,6 +104,11 @@ class DDPGConfig:
     policy_delay: int = struct.field(pytree_node=False, default=2)
     # n-step TD targets for the critics (1 = one-step); see bicl.replay.nstep_transition
     n_step: int = struct.field(pytree_node=False, default=1)
+    # TD3's target policy smoothing: Gaussian noise of this std (fraction of the velocity
+    # range), clipped to +-target_noise_clip, on the target actors' velocities in the TD
+    # target; 0 = off
+    target_noise: float = struct.field(pytree_node=False, default=0.0)
+    target_noise_clip: float = struct.field(pytree_node=False, default=0.5)
 
 
 @struct.dataclass
@@ -186,6 +193,13 @@ class DDPG:
             critic_params = jax.tree.map(lambda a: a[0], critic_params)
         return self.critic.apply(critic_params, inp)[0]
 
+    def _smooth(self, feats: jax.Array, key: jax.Array) -> jax.Array:
+        """TD3's target policy smoothing of the velocity columns of ``feats`` [B, n, f]."""
+        vd, c = self.codec.velocity_dim, self.cfg
+        eps = c.target_noise * jax.random.normal(key, feats[..., :vd].shape)
+        eps = jnp.clip(eps, -c.target_noise_clip, c.target_noise_clip)
+        return feats.at[..., :vd].set(jnp.clip(feats[..., :vd] + eps, -1.0, 1.0))
+
     @property
     def update_period(self) -> int:
         """Updates per actor step (the loop groups updates by this cycle)."""
@@ -208,12 +222,15 @@ class DDPG:
         norm = jnp.maximum(w.sum(), 1.0)
         B = w.shape[0]
         k_next, k_pol = jax.random.split(key)
+        k_smooth = jax.random.fold_in(k_next, 1)  # a new key only when smoothing is on
 
         # observations state by state, then every actor once over the batch ([B, n, ...])
         raw_next = self.actor.apply(ds.actor_target, jax.vmap(env.observe)(batch.next_state))
         nf = jax.vmap(lambda s, r, k: self.codec.features(env, s, r, k))(
             batch.next_state, raw_next, jax.random.split(k_next, B)
         )
+        if self.cfg.target_noise > 0:
+            nf = self._smooth(nf, k_smooth)
         q_next = jax.vmap(lambda s, f: self.qs(ds.critic_target, s, f).min())(batch.next_state, nf)
         not_term = 1.0 - batch.terminated.astype(jnp.float32)
         gamma = discount(batch, self.gamma)
