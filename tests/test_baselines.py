@@ -162,6 +162,25 @@ def test_qmix_layer_norm_choice_is_checked():
         resolve("route/N3_M3", "qmix", episodes=200, config={"qmix.layer_norm": "maybe"})
 
 
+@pytest.mark.parametrize("mixer_time", ["on", "off"])
+def test_qmix_mixer_time_switch_hides_the_clock(mixer_time):
+    """With ``qmix.mixer_time = off`` the joint value of two states that differ only in their
+    step count is the same; with ``on`` it is not."""
+    env = bicl.make("graph/dense_3_5/0")
+    cfg = QMIXBaselineConfig(qmix=QMIXConfig(hidden=SMALL, mixer_embed=16, mixer_time=mixer_time))
+    algo = get_algorithm("qmix")(env, _small_train(), cfg)
+    qmix = algo.learner
+    params = qmix.init(jax.random.PRNGKey(0)).params
+    s0 = env.reset(jax.random.PRNGKey(1))
+    later = s0.replace(t=s0.t + 7)
+    a = jnp.zeros(env.n_robots, jnp.int32)
+    q0, q7 = float(qmix.q_tot(params, s0, a)), float(qmix.q_tot(params, later, a))
+    assert (q0 == q7) == (mixer_time == "off")
+    with pytest.raises(ValueError, match="mixer_time must be auto, on or off"):
+        bad = QMIXBaselineConfig(qmix=QMIXConfig(mixer_time="x"))
+        get_algorithm("qmix")(env, _small_train(), bad)
+
+
 CASES = [
     ("maddpg", "route/N3_M3"),
     ("qmix", "route/N3_M3"),

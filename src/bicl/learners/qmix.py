@@ -18,7 +18,7 @@ import optax
 from flax import struct
 
 from bicl.envs.protocol import ContinuousMoves, DiscreteMoves, Environment
-from bicl.learners.features import on_off_auto
+from bicl.learners.features import critic_state, on_off_auto
 from bicl.networks import MLP, PerRobot, QMixer, masked_logits, soft_update
 from bicl.replay import discount
 from bicl.transition import Transition
@@ -72,6 +72,11 @@ class QMIXConfig:
     # "auto" = on for continuous-move tasks only (the route: without it the mixer's TD error
     # diverges; on the graph it made the QMIX baseline worse; docs/baselines.md)
     layer_norm: str = struct.field(pytree_node=False, default="auto")
+    # whether the mixer's hypernetworks see the state's time entry (env.time_feature): "on",
+    # "off" (zeroed), or "auto" (= "on"). A feature that grows along every episode is what
+    # lets the mixer's gain run away (docs/baselines.md); with time-limit ends bootstrapped the
+    # value needs no clock
+    mixer_time: str = struct.field(pytree_node=False, default="auto")
 
 
 @struct.dataclass
@@ -92,6 +97,12 @@ class QMIX:
         self.agent = PerRobot(MLP(cfg.hidden, codec.n_options, layer_norm=ln), env.n_robots)
         self.mixer = QMixer(env.n_robots, cfg.mixer_embed, layer_norm=ln)
         self.tx = optax.chain(optax.clip_by_global_norm(cfg.grad_clip), optax.adam(cfg.lr))
+        self.mixer_time = on_off_auto(cfg.mixer_time, True, "qmix.mixer_time")
+
+    def mixer_state(self, state) -> jax.Array:
+        """The mixer's state input: ``state_vector``, its time entry zeroed unless
+        ``mixer_time``."""
+        return critic_state(self.env, state, self.mixer_time)
 
     def init(self, key: jax.Array) -> QMIXState:
         ka, km = jax.random.split(key)
@@ -132,7 +143,7 @@ class QMIX:
     def q_tot(self, params, state, a) -> jax.Array:
         u = self.utilities(params["agent"], state)
         chosen = jnp.take_along_axis(u, a[:, None], axis=1)[:, 0]
-        return self.mixer.apply(params["mixer"], chosen, self.env.state_vector(state))
+        return self.mixer.apply(params["mixer"], chosen, self.mixer_state(state))
 
     #: updates form no cycle (see OffPolicyLoop)
     update_period = 1
@@ -146,7 +157,7 @@ class QMIX:
 
         def inputs(states):  # env features state by state: [B, n, obs], [B, n, A], [B, state]
             return jax.vmap(
-                lambda s: (env.observe(s), self.codec.mask(env, s), env.state_vector(s))
+                lambda s: (env.observe(s), self.codec.mask(env, s), self.mixer_state(s))
             )(states)
 
         def q_tot(params, feats, a):
