@@ -133,8 +133,11 @@ ENV_HEADER = "env"
 
 
 def _entries(summary: dict) -> list[dict]:
-    """The table's groups: one per c (``per_c``), or the whole summary of a baseline."""
-    return summary.get("per_c", [summary])
+    """The table's groups: one per c (``per_c``), or the whole summary of a baseline. Only a
+    group member's entry names an ``env``; the top level's ``env`` is the run's task."""
+    if "per_c" in summary:
+        return summary["per_c"]
+    return [{k: v for k, v in summary.items() if k != "env"}]
 
 
 def headers(summary: dict) -> tuple[str, ...]:
