@@ -176,6 +176,11 @@ def test_qmix_mixer_time_switch_hides_the_clock(mixer_time):
     a = jnp.zeros(env.n_robots, jnp.int32)
     q0, q7 = float(qmix.q_tot(params, s0, a)), float(qmix.q_tot(params, later, a))
     assert (q0 == q7) == (mixer_time == "off")
+    # auto: no clock while time-limit ends are bootstrapped (the default), a clock otherwise
+    for boot in (True, False):
+        auto = QMIXBaselineConfig(qmix=QMIXConfig(hidden=SMALL, mixer_embed=16))
+        learner = get_algorithm("qmix")(env, _small_train(bootstrap_truncation=boot), auto).learner
+        assert learner.mixer_time is (not boot)
     with pytest.raises(ValueError, match="mixer_time must be auto, on or off"):
         bad = QMIXBaselineConfig(qmix=QMIXConfig(mixer_time="x"))
         get_algorithm("qmix")(env, _small_train(), bad)

@@ -61,7 +61,9 @@ class BiCL(Algorithm):
             self.upper = DDPG(env, VelocityCodec(env), self.cfg.ddpg, train.gamma)
             self.upper_losses = ("critic_loss", "actor_loss")
         else:
-            self.upper = QMIX(env, MoveCodec(env), self.cfg.qmix, train.gamma)
+            self.upper = QMIX(
+                env, MoveCodec(env), self.cfg.qmix, train.gamma, train.bootstrap_truncation
+            )
             self.upper_losses = ("td_loss",)
         self.eta = Imitation(env, self.cfg.imitation)
         self.buffer = replay_for(train, self.upper.cfg.n_step)

@@ -38,7 +38,9 @@ class QMIXBaseline(OffPolicyBaseline):
 
     def make_learner(self) -> QMIX:
         codec = ProductCodec(self.env, self.cfg.velocity_levels)
-        return QMIX(self.env, codec, self.cfg.qmix, self.train.gamma)
+        return QMIX(
+            self.env, codec, self.cfg.qmix, self.train.gamma, self.train.bootstrap_truncation
+        )
 
     def parameters(self, state):
         return state.learner.params

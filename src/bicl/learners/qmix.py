@@ -73,9 +73,9 @@ class QMIXConfig:
     # diverges; on the graph it made the QMIX baseline worse; docs/baselines.md)
     layer_norm: str = struct.field(pytree_node=False, default="auto")
     # whether the mixer's hypernetworks see the state's time entry (env.time_feature): "on",
-    # "off" (zeroed), or "auto" (= "on"). A feature that grows along every episode is what
-    # lets the mixer's gain run away (docs/baselines.md); with time-limit ends bootstrapped the
-    # value needs no clock
+    # "off" (zeroed), or "auto" (off whenever time-limit ends are bootstrapped, as for MAPPO's
+    # value, ppo.value_time). A feature that grows along every episode is what lets the
+    # mixer's gain run away (the graph QMIX diverged with it; docs/baselines.md)
     mixer_time: str = struct.field(pytree_node=False, default="auto")
 
 
@@ -90,14 +90,21 @@ class QMIX:
     """Per-robot utilities + monotonic mixer over ``codec`` actions: the learner, shared by
     Bi-CL's graph upper level and :class:`bicl.algos.qmix.QMIXBaseline`."""
 
-    def __init__(self, env: Environment, codec: QMIXCodec, cfg: QMIXConfig, gamma: float):
+    def __init__(
+        self,
+        env: Environment,
+        codec: QMIXCodec,
+        cfg: QMIXConfig,
+        gamma: float,
+        bootstrap_truncation: bool = True,
+    ):
         self.env, self.codec, self.cfg, self.gamma = env, codec, cfg, gamma
         continuous = isinstance(env.move_space, ContinuousMoves)
         ln = on_off_auto(cfg.layer_norm, continuous, "qmix.layer_norm")
         self.agent = PerRobot(MLP(cfg.hidden, codec.n_options, layer_norm=ln), env.n_robots)
         self.mixer = QMixer(env.n_robots, cfg.mixer_embed, layer_norm=ln)
         self.tx = optax.chain(optax.clip_by_global_norm(cfg.grad_clip), optax.adam(cfg.lr))
-        self.mixer_time = on_off_auto(cfg.mixer_time, True, "qmix.mixer_time")
+        self.mixer_time = on_off_auto(cfg.mixer_time, not bootstrap_truncation, "qmix.mixer_time")
 
     def mixer_state(self, state) -> jax.Array:
         """The mixer's state input: ``state_vector``, its time entry zeroed unless
