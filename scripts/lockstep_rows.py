@@ -7,30 +7,22 @@ and how many of them are transitions of live episodes (docs/performance.md).
 from __future__ import annotations
 
 import argparse
-import json
 
 import jax
 
-import bicl
 from bicl.algos.base import HParams, TrainConfig, get_algorithm
+from bicl.commands.common import add_set_argument, make_env_from_args
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("env")
-    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    add_set_argument(ap)
     ap.add_argument("--c", type=float, default=10.0)
     ap.add_argument("--episodes", type=int, default=6000)
     ap.add_argument("--report-every", type=int, default=600)
     args = ap.parse_args()
-    overrides = {}
-    for kv in args.set:
-        k, v = kv.split("=", 1)
-        try:
-            overrides[k] = json.loads(v)
-        except json.JSONDecodeError:
-            overrides[k] = v
-    env = bicl.make(args.env, **overrides)
+    env = make_env_from_args(args.env, args.sets)
     train = TrainConfig(episodes=args.episodes)
     algo = get_algorithm("bicl")(env, train)
     hp = HParams(c=args.c)
