@@ -3,10 +3,14 @@ exploration mixture, each against a direct computation."""
 
 from __future__ import annotations
 
+import math
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 import bicl
 from bicl.envs.route import RouteState
@@ -165,3 +169,26 @@ def test_target_smoothing_adds_clipped_noise_to_the_target_velocities():
     _, zero_ddpg = _learner(twin_critic=True, policy_delay=1, target_noise=0.0)
     _, zero = zero_ddpg.update(st, batch, jax.random.PRNGKey(2))
     assert float(zero["critic_loss"]) == float(plain["critic_loss"])
+
+
+@given(raw=st.floats(-6.0, 6.0, allow_nan=False), margin=st.sampled_from([0.0, 0.05, 0.1, 0.5]))
+def test_velocity_margin_map_matches_its_closed_form(raw, margin):
+    env, _ = _learner()
+    codec = VelocityCodec(env, margin)
+    r = jnp.full((env.n_robots, 1), raw, jnp.float32)
+    x, _ = codec.greedy(env, None, r)
+    want = 3.0 * min(1.0, max(-1.0, (1.0 + margin) * math.tanh(raw)))
+    np.testing.assert_allclose(np.asarray(x), want, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(codec.features(env, None, r, None))[:, 0] * 3.0, x)
+    # the top speed is reached at a finite pre-activation only with a positive margin
+    if margin > 0:
+        at = math.atanh(1.0 / (1.0 + margin)) + 0.01
+        assert float(codec.greedy(env, None, jnp.full_like(r, at))[0][0]) == 3.0
+    else:
+        assert float(codec.greedy(env, None, jnp.full_like(r, 4.0))[0][0]) < 3.0
+
+
+def test_velocity_margin_rejects_negative_values():
+    env, _ = _learner()
+    with pytest.raises(ValueError, match="margin"):
+        VelocityCodec(env, -0.1)

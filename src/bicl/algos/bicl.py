@@ -58,7 +58,9 @@ class BiCL(Algorithm):
     def __init__(self, env: Environment, train: TrainConfig, cfg: BiCLConfig | None = None):
         super().__init__(env, train, cfg)
         if isinstance(env.move_space, ContinuousMoves):
-            self.upper = DDPG(env, VelocityCodec(env), self.cfg.ddpg, train.gamma)
+            self.upper = DDPG(
+                env, VelocityCodec(env, self.cfg.ddpg.velocity_margin), self.cfg.ddpg, train.gamma
+            )
             self.upper_losses = ("critic_loss", "actor_loss")
         else:
             self.upper = QMIX(

@@ -45,7 +45,9 @@ class MADDPG(OffPolicyBaseline):
         if not isinstance(self.env.move_space, ContinuousMoves):
             raise BiclError("maddpg needs a task with continuous moves (route); use qmix or mappo")
         cfg = self.cfg
-        codec = GumbelGuardCodec(self.env, cfg.gumbel_temperature, cfg.straight_through)
+        codec = GumbelGuardCodec(
+            self.env, cfg.gumbel_temperature, cfg.straight_through, cfg.ddpg.velocity_margin
+        )
         return DDPG(self.env, codec, cfg.ddpg, self.train.gamma)
 
     def parameters(self, state):

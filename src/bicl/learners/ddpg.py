@@ -45,25 +45,35 @@ class DDPGCodec(Protocol):
 
 
 class VelocityCodec:
-    """Action = velocity ``x = v_max tanh(raw)``; features ``x / v_max``; Gaussian exploration
-    mixed with uniform draws over the whole range."""
+    """Action = velocity ``x = v_max clip((1 + margin) tanh(raw), -1, 1)``; features
+    ``x / v_max``; Gaussian exploration mixed with uniform draws over the whole range.
+
+    With ``margin = 0`` the top speed needs a saturated ``tanh``, which the actor's
+    pre-activation penalty pulls back from (the actor settles a little below ``v_max``); a
+    margin > 0 makes ``+-v_max`` reachable at ``|tanh(raw)| = 1 / (1 + margin)``.
+    """
 
     raw_dim = 1
     feature_dim = 1
     velocity_dim = 1  # the leading feature columns that are velocities (target smoothing)
 
-    def __init__(self, env: Environment):
+    def __init__(self, env: Environment, margin: float = 0.0):
         space = env.move_space
         if not isinstance(space, ContinuousMoves):
             raise TypeError("VelocityCodec needs a task with continuous moves")
-        self.v_max = space.high
+        if margin < 0:
+            raise ValueError(f"velocity margin must be >= 0, got {margin}")
+        self.v_max, self.margin = space.high, margin
+
+    def _unit(self, raw):
+        return jnp.clip((1.0 + self.margin) * jnp.tanh(raw), -1.0, 1.0)
 
     def features(self, env, state, raw, key):
-        return jnp.tanh(raw)
+        return self._unit(raw)
 
     def explore(self, env, state, raw, key, noise, uniform):
         k_n, k_u, k_p = jax.random.split(key, 3)
-        u = jnp.clip(jnp.tanh(raw) + noise * jax.random.normal(k_n, raw.shape), -1.0, 1.0)
+        u = jnp.clip(self._unit(raw) + noise * jax.random.normal(k_n, raw.shape), -1.0, 1.0)
         # Gaussian noise around a saturated actor (e.g. -v_max against the start wall, where
         # every velocity <= 0 is the same move) never tries the other side, so the critic has
         # no slope to lead the actor out; uniform draws give it one
@@ -75,7 +85,7 @@ class VelocityCodec:
         return (self.v_max * u[:, 0], None), u
 
     def greedy(self, env, state, raw):
-        return self.v_max * jnp.tanh(raw[:, 0]), None
+        return self.v_max * self._unit(raw)[:, 0], None
 
 
 @struct.dataclass
@@ -109,6 +119,9 @@ class DDPGConfig:
     # target; 0 = off
     target_noise: float = struct.field(pytree_node=False, default=0.0)
     target_noise_clip: float = struct.field(pytree_node=False, default=0.5)
+    # velocity map x = v_max clip((1 + margin) tanh(raw), -1, 1): 0 = plain tanh (see
+    # VelocityCodec)
+    velocity_margin: float = struct.field(pytree_node=False, default=0.0)
 
 
 @struct.dataclass
