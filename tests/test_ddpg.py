@@ -192,3 +192,28 @@ def test_velocity_margin_rejects_negative_values():
     env, _ = _learner()
     with pytest.raises(ValueError, match="margin"):
         VelocityCodec(env, -0.1)
+
+
+@pytest.mark.parametrize("critic_time", ["on", "off", "auto"])
+@pytest.mark.parametrize("boot", [True, False])
+def test_critic_time_switch_hides_the_clock(critic_time, boot):
+    """``ddpg.critic_time = off`` (or ``auto`` while time-limit ends are bootstrapped): two
+    states that differ only in their step count get the same value from both critics."""
+    env = bicl.make("route/N3_M3")
+    cfg = DDPGConfig(hidden=(16,), critic_time=critic_time)
+    ddpg = DDPG(env, VelocityCodec(env), cfg, gamma=0.9, bootstrap_truncation=boot)
+    params = ddpg.init(jax.random.PRNGKey(0)).critic
+    s0 = env.reset(jax.random.PRNGKey(1))
+    later = s0.replace(t=s0.t + 7)
+    feats = jnp.full((env.n_robots, 1), 0.5)
+    q0, q7 = np.asarray(ddpg.qs(params, s0, feats)), np.asarray(ddpg.qs(params, later, feats))
+    hidden = critic_time == "off" or (critic_time == "auto" and boot)
+    assert ddpg.critic_time is (not hidden)
+    assert np.array_equal(q0, q7) == hidden
+    assert (float(ddpg.q(params, s0, feats)) == float(ddpg.q(params, later, feats))) == hidden
+
+
+def test_critic_time_rejects_other_values():
+    env = bicl.make("route/N3_M3")
+    with pytest.raises(ValueError, match="critic_time must be auto, on or off"):
+        DDPG(env, VelocityCodec(env), DDPGConfig(critic_time="x"), gamma=0.9)

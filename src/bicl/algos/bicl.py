@@ -59,7 +59,11 @@ class BiCL(Algorithm):
         super().__init__(env, train, cfg)
         if isinstance(env.move_space, ContinuousMoves):
             self.upper = DDPG(
-                env, VelocityCodec(env, self.cfg.ddpg.velocity_margin), self.cfg.ddpg, train.gamma
+                env,
+                VelocityCodec(env, self.cfg.ddpg.velocity_margin),
+                self.cfg.ddpg,
+                train.gamma,
+                train.bootstrap_truncation,
             )
             self.upper_losses = ("critic_loss", "actor_loss")
         else:

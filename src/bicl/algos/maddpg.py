@@ -48,7 +48,7 @@ class MADDPG(OffPolicyBaseline):
         codec = GumbelGuardCodec(
             self.env, cfg.gumbel_temperature, cfg.straight_through, cfg.ddpg.velocity_margin
         )
-        return DDPG(self.env, codec, cfg.ddpg, self.train.gamma)
+        return DDPG(self.env, codec, cfg.ddpg, self.train.gamma, self.train.bootstrap_truncation)
 
     def parameters(self, state):
         return {"actor": state.learner.actor, "critic": state.learner.critic}

@@ -21,6 +21,7 @@ import optax
 from flax import struct
 
 from bicl.envs.protocol import ContinuousMoves, Environment
+from bicl.learners.features import critic_state, on_off_auto
 from bicl.networks import MLP, PerRobot, soft_update
 from bicl.replay import discount
 from bicl.transition import Transition
@@ -122,6 +123,10 @@ class DDPGConfig:
     # velocity map x = v_max clip((1 + margin) tanh(raw), -1, 1): 0 = plain tanh (see
     # VelocityCodec)
     velocity_margin: float = struct.field(pytree_node=False, default=0.0)
+    # whether the critics see the state's time entry (env.time_feature): "on", "off" (zeroed)
+    # or "auto" (off whenever time-limit ends are bootstrapped: the value is then the same at
+    # every time, as for qmix.mixer_time and ppo.value_time)
+    critic_time: str = struct.field(pytree_node=False, default="on")
 
 
 @struct.dataclass
@@ -140,8 +145,17 @@ class DDPG:
     delayed policy updates; see the module docstring), plain DDPG with ``twin_critic = False``
     and ``policy_delay = 1``."""
 
-    def __init__(self, env: Environment, codec: DDPGCodec, cfg: DDPGConfig, gamma: float):
+    def __init__(
+        self,
+        env: Environment,
+        codec: DDPGCodec,
+        cfg: DDPGConfig,
+        gamma: float,
+        bootstrap_truncation: bool = True,
+    ):
         self.env, self.codec, self.cfg, self.gamma = env, codec, cfg, gamma
+        auto = not bootstrap_truncation
+        self.critic_time = on_off_auto(cfg.critic_time, auto, "ddpg.critic_time")
         self.actor = PerRobot(MLP(cfg.hidden, codec.raw_dim, out_scale=0.1), env.n_robots)
         self.critic = MLP(cfg.hidden, 1)
         # flatten: one fused Adam update over a single vector instead of one per leaf (the
@@ -190,16 +204,21 @@ class DDPG:
     def greedy(self, ds: DDPGState, state):
         return self.codec.greedy(self.env, state, self.raw(ds.actor, state))
 
+    def critic_state(self, state) -> jax.Array:
+        """The critics' state input: ``state_vector``, its time entry zeroed unless
+        ``critic_time``."""
+        return critic_state(self.env, state, self.critic_time)
+
     def qs(self, critic_params, state, feats) -> jax.Array:
         """Every critic's value: [2] with twin critics, [1] otherwise."""
-        inp = jnp.concatenate([self.env.state_vector(state), feats.reshape(-1)])
+        inp = jnp.concatenate([self.critic_state(state), feats.reshape(-1)])
         if self.cfg.twin_critic:
             return jax.vmap(lambda p: self.critic.apply(p, inp))(critic_params)[:, 0]
         return self.critic.apply(critic_params, inp)
 
     def q(self, critic_params, state, feats) -> jax.Array:
         """The value the actors ascend (the first critic)."""
-        inp = jnp.concatenate([self.env.state_vector(state), feats.reshape(-1)])
+        inp = jnp.concatenate([self.critic_state(state), feats.reshape(-1)])
         if self.cfg.twin_critic:
             # only the first critic's parameters: the actor step then evaluates and
             # differentiates one critic, not both (12% of a Bi-CL route actor update)
