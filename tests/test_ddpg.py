@@ -217,3 +217,29 @@ def test_critic_time_rejects_other_values():
     env = bicl.make("route/N3_M3")
     with pytest.raises(ValueError, match="critic_time must be auto, on or off"):
         DDPG(env, VelocityCodec(env), DDPGConfig(critic_time="x"), gamma=0.9)
+
+
+@pytest.mark.parametrize("episode", [0, 1500, 3000, 9000])
+def test_lr_decay_equals_adam_at_the_scaled_learning_rate(episode):
+    """With ``lr_end = 0.2`` over 3000 episodes, an update at ``episode`` moves the actor and
+    critic as a constant-rate learner at ``lr x (1 - 0.8 min(episode / 3000, 1))`` does."""
+    factor = 1.0 - 0.8 * min(episode / 3000, 1.0)
+    env, decaying = _learner(lr_end=0.2, lr_decay_episodes=3000, policy_delay=1)
+    _, constant = _learner(actor_lr=1e-3 * factor, critic_lr=1e-3 * factor, policy_delay=1)
+    st = decaying.init(jax.random.PRNGKey(0))
+    a, b = st, st
+    for k in range(3):
+        batch = _batch(env, jax.random.PRNGKey(20 + k))
+        a, _ = decaying.update(a, batch, jax.random.PRNGKey(k), episode=jnp.int32(episode))
+        b, _ = constant.update(b, batch, jax.random.PRNGKey(k))
+    pairs = zip(
+        jax.tree.leaves((a.actor, a.critic)), jax.tree.leaves((b.actor, b.critic)), strict=True
+    )
+    for x, y in pairs:
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-5, atol=1e-7)
+    moved = jax.tree.leaves(
+        jax.tree.map(lambda p, q: float(jnp.abs(p - q).max()), a.actor, st.actor)
+    )
+    assert max(moved) > 0.0
+    with pytest.raises(ValueError, match="needs the episode"):
+        decaying.update(st, _batch(env, jax.random.PRNGKey(9)), jax.random.PRNGKey(0))

@@ -83,6 +83,21 @@ def masked_logits(logits: jax.Array, mask: jax.Array) -> jax.Array:
     return jnp.where(mask, logits, -1e9)
 
 
+def lr_factor(episode, lr_end: float, decay_episodes: int) -> jax.Array:
+    """Learning-rate multiplier of a training episode: 1 at episode 0, falling linearly to
+    ``lr_end`` at ``decay_episodes`` and staying there. A fixed episode count rather than the
+    run's budget, so that a run resumed to a larger budget matches one trained straight to it
+    (as the exploration noise decays)."""
+    frac = jnp.clip(jnp.asarray(episode, jnp.float32) / max(decay_episodes, 1), 0.0, 1.0)
+    return 1.0 + frac * (lr_end - 1.0)
+
+
+def scale_updates(updates, factor):
+    """Optimizer updates times ``factor``: for Adam, exactly a learning rate times ``factor``
+    (its moment estimates do not depend on the learning rate)."""
+    return jax.tree.map(lambda u: u * factor, updates)
+
+
 def soft_update(target, online, tau: float):
     """Polyak averaging ``target <- (1 - tau) target + tau online``."""
     return jax.tree.map(lambda t, o: (1.0 - tau) * t + tau * o, target, online)

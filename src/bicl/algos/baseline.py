@@ -53,7 +53,7 @@ class OffPolicyBaseline(Algorithm):
         return x, y, extra
 
     def _learn(self, st: OffPolicyState, batch: Transition, key, phase=None):
-        learner, losses = self.learner.update(st.learner, batch, key, phase)
+        learner, losses = self.learner.update(st.learner, batch, key, phase, st.episode)
         return st.replace(learner=learner), losses
 
     def _template(self, learner_state) -> Transition:

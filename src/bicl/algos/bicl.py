@@ -119,7 +119,7 @@ class BiCL(Algorithm):
             return x, y, extra
 
         def learn(st, batch, k, phase):
-            upper, losses = self.upper.update(st.upper, batch, k, phase)
+            upper, losses = self.upper.update(st.upper, batch, k, phase, st.episode)
             eta, eta_loss = self.eta.update(st.eta, batch.state, batch.x, batch.y, batch.valid)
             return st.replace(upper=upper, eta=eta), {**losses, "imitation_loss": eta_loss}
 

@@ -22,7 +22,7 @@ from flax import struct
 
 from bicl.envs.protocol import ContinuousMoves, Environment
 from bicl.learners.features import critic_state, on_off_auto
-from bicl.networks import MLP, PerRobot, soft_update
+from bicl.networks import MLP, PerRobot, lr_factor, scale_updates, soft_update
 from bicl.replay import discount
 from bicl.transition import Transition
 
@@ -127,6 +127,10 @@ class DDPGConfig:
     # or "auto" (off whenever time-limit ends are bootstrapped: the value is then the same at
     # every time, as for qmix.mixer_time and ppo.value_time)
     critic_time: str = struct.field(pytree_node=False, default="on")
+    # learning rates (actor and critic) fall linearly to lr_end x their value at episode
+    # lr_decay_episodes (networks.lr_factor); lr_end = 1 = constant
+    lr_end: float = struct.field(pytree_node=False, default=1.0)
+    lr_decay_episodes: int = struct.field(pytree_node=False, default=6000)
 
 
 @struct.dataclass
@@ -232,15 +236,32 @@ class DDPG:
         eps = jnp.clip(eps, -c.target_noise_clip, c.target_noise_clip)
         return feats.at[..., :vd].set(jnp.clip(feats[..., :vd] + eps, -1.0, 1.0))
 
+    def _lr(self, episode):
+        """The learning-rate multiplier, or None when the rates are constant."""
+        c = self.cfg
+        if c.lr_end == 1.0:
+            return None
+        if episode is None:
+            raise ValueError("a decaying learning rate (lr_end != 1) needs the episode")
+        return lr_factor(episode, c.lr_end, c.lr_decay_episodes)
+
     @property
     def update_period(self) -> int:
         """Updates per actor step (the loop groups updates by this cycle)."""
         return max(self.cfg.policy_delay, 1)
 
-    def update(self, ds: DDPGState, batch: Transition, key: jax.Array, phase: int | None = None):
+    def update(
+        self,
+        ds: DDPGState,
+        batch: Transition,
+        key: jax.Array,
+        phase: int | None = None,
+        episode: jax.Array | None = None,
+    ):
         """One critic step and (every ``policy_delay``-th update) one actor step on a batch of
         transitions whose ``extra`` is the codec's action features (what :meth:`explore`
-        returned). Returns the new state and losses.
+        returned). Returns the new state and losses. ``episode`` (the training episode) sets
+        the learning-rate decay when ``lr_end != 1``.
 
         ``phase`` (static, ``updates mod policy_delay`` when the caller knows it) lets the
         update skip the actor's work on the updates where it would be discarded; ``None``
@@ -274,6 +295,9 @@ class DDPG:
 
         c_loss, c_grad = jax.value_and_grad(critic_loss)(ds.critic)
         c_upd, c_opt = self.critic_tx.update(c_grad, ds.critic_opt, ds.critic)
+        lr = self._lr(episode)
+        if lr is not None:
+            c_upd = scale_updates(c_upd, lr)
         critic = optax.apply_updates(ds.critic, c_upd)
 
         obs = jax.vmap(env.observe)(batch.state)  # [B, n, obs_dim]: no parameters in it
@@ -293,6 +317,8 @@ class DDPG:
             return new, {"critic_loss": c_loss, "actor_loss": jnp.zeros_like(c_loss)}
         a_loss, a_grad = jax.value_and_grad(actor_loss)(ds.actor)
         a_upd, a_opt = self.actor_tx.update(a_grad, ds.actor_opt, ds.actor)
+        if lr is not None:
+            a_upd = scale_updates(a_upd, lr)
         actor = optax.apply_updates(ds.actor, a_upd)
         if phase is not None:
             a_loss = a_loss * period

@@ -19,7 +19,15 @@ from flax import struct
 
 from bicl.envs.protocol import ContinuousMoves, DiscreteMoves, Environment
 from bicl.learners.features import critic_state, on_off_auto
-from bicl.networks import MLP, PerRobot, QMixer, masked_logits, soft_update
+from bicl.networks import (
+    MLP,
+    PerRobot,
+    QMixer,
+    lr_factor,
+    masked_logits,
+    scale_updates,
+    soft_update,
+)
 from bicl.replay import discount
 from bicl.transition import Transition
 
@@ -57,6 +65,10 @@ class QMIXConfig:
 
     hidden: tuple[int, ...] = struct.field(pytree_node=False, default=(64, 64))
     lr: float = struct.field(pytree_node=False, default=5e-4)
+    # the learning rate falls linearly to lr_end x lr at episode lr_decay_episodes
+    # (networks.lr_factor); lr_end = 1 = constant
+    lr_end: float = struct.field(pytree_node=False, default=1.0)
+    lr_decay_episodes: int = struct.field(pytree_node=False, default=10000)
     tau: float = struct.field(pytree_node=False, default=0.005)
     mixer_embed: int = struct.field(pytree_node=False, default=32)
     eps_start: float = struct.field(pytree_node=False, default=1.0)
@@ -155,9 +167,18 @@ class QMIX:
     #: updates form no cycle (see OffPolicyLoop)
     update_period = 1
 
-    def update(self, qs: QMIXState, batch: Transition, key: jax.Array, phase: int | None = None):
+    def update(
+        self,
+        qs: QMIXState,
+        batch: Transition,
+        key: jax.Array,
+        phase: int | None = None,
+        episode: jax.Array | None = None,
+    ):
         """One TD step (double-Q targets) on a batch of transitions whose ``extra`` is the
-        option indices :meth:`explore` returned (``discount`` set by an n-step buffer)."""
+        option indices :meth:`explore` returned (``discount`` set by an n-step buffer).
+        ``phase`` is the caller's update cycle (QMIX has a cycle of 1, so it changes nothing);
+        ``episode`` (the training episode) sets the learning-rate decay when ``lr_end != 1``."""
         env = self.env
         w = batch.valid.astype(jnp.float32)
         norm = jnp.maximum(w.sum(), 1.0)
@@ -188,6 +209,11 @@ class QMIX:
 
         loss, grads = jax.value_and_grad(loss_fn)(qs.params)
         upd, opt = self.tx.update(grads, qs.opt, qs.params)
+        c = self.cfg
+        if c.lr_end != 1.0:
+            if episode is None:
+                raise ValueError("a decaying learning rate (lr_end != 1) needs the episode")
+            upd = scale_updates(upd, lr_factor(episode, c.lr_end, c.lr_decay_episodes))
         params = optax.apply_updates(qs.params, upd)
         target_p = soft_update(qs.target, params, self.cfg.tau)
         return QMIXState(params=params, target=target_p, opt=opt), {"td_loss": loss}
