@@ -33,9 +33,15 @@ from bicl.transition import Transition, template
 
 @struct.dataclass
 class BiCLConfig:
-    """Bi-CL hyper-parameters: the upper level's (by move space), and the imitation level's."""
+    """Bi-CL hyper-parameters: the upper level's (by move space), and the imitation level's.
 
-    ddpg: DDPGConfig = DDPGConfig()
+    The route upper level makes 16 updates per lock-step env step, two per transition rather
+    than Algorithm 1's one: at the paper's 6000 episodes that closed a third of the gap to
+    the exact optimum on N3_M3 and N4_M4, and no other setting measured did
+    (``docs/quality.md``); it doubles the training time.
+    """
+
+    ddpg: DDPGConfig = DDPGConfig(updates_per_step=16)
     qmix: QMIXConfig = QMIXConfig()
     imitation: ImitationConfig = ImitationConfig()
 
