@@ -384,3 +384,44 @@ def test_noise_period_is_checked():
 
     with pytest.raises(BiclError, match="noise_period must be >= 0"):
         resolve("route/N3_M3", "mappo", episodes=200, config={"ppo.noise_period": -1})
+
+
+@pytest.mark.parametrize("episode", [0, 500, 2000])
+def test_qmix_lr_decay_equals_adam_at_the_scaled_rate(episode):
+    """``qmix.lr_end = 0.5`` over 1000 episodes: an update at ``episode`` moves the parameters
+    as a constant-rate learner at ``lr x (1 - 0.5 min(episode / 1000, 1))`` does."""
+    from bicl.transition import Transition
+
+    env = bicl.make("graph/dense_3_5/0")
+    factor = 1.0 - 0.5 * min(episode / 1000, 1.0)
+
+    def learner(**kw):
+        cfg = QMIXBaselineConfig(qmix=QMIXConfig(hidden=SMALL, mixer_embed=16, **kw))
+        return get_algorithm("qmix")(env, _small_train(), cfg).learner
+
+    decaying = learner(lr_end=0.5, lr_decay_episodes=1000)
+    constant = learner(lr=5e-4 * factor)
+    ks = jax.random.split(jax.random.PRNGKey(3), 4)
+    n, B = env.n_robots, 32
+    batch = Transition(
+        state=_random_states(env, ks[0], B),
+        x=jnp.zeros((B, n), jnp.int32),
+        y=jnp.zeros((B, n), jnp.int32),
+        reward=jax.random.normal(ks[1], (B,)),
+        next_state=_random_states(env, ks[2], B),
+        terminated=jnp.zeros((B,), bool),
+        valid=jnp.ones((B,), bool),
+        ended=jnp.zeros((B,), bool),
+        extra=jax.random.randint(ks[3], (B, n), 0, decaying.codec.n_options),
+    )
+    st = decaying.init(jax.random.PRNGKey(0))
+    a, _ = decaying.update(st, batch, jax.random.PRNGKey(1), episode=jnp.int32(episode))
+    b, _ = constant.update(st, batch, jax.random.PRNGKey(1))
+    for x, y in zip(jax.tree.leaves(a.params), jax.tree.leaves(b.params), strict=True):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-5, atol=1e-8)
+    assert not all(
+        np.array_equal(x, y)
+        for x, y in zip(jax.tree.leaves(a.params), jax.tree.leaves(st.params), strict=True)
+    )
+    with pytest.raises(ValueError, match="needs the episode"):
+        decaying.update(st, batch, jax.random.PRNGKey(1))

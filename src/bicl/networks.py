@@ -83,18 +83,24 @@ def masked_logits(logits: jax.Array, mask: jax.Array) -> jax.Array:
     return jnp.where(mask, logits, -1e9)
 
 
-def lr_factor(episode, lr_end: float, decay_episodes: int) -> jax.Array:
+def lr_factor(episode, lr_end: float, decay_episodes: int) -> jax.Array | None:
     """Learning-rate multiplier of a training episode: 1 at episode 0, falling linearly to
-    ``lr_end`` at ``decay_episodes`` and staying there. A fixed episode count rather than the
-    run's budget, so that a run resumed to a larger budget matches one trained straight to it
-    (as the exploration noise decays)."""
+    ``lr_end`` at ``decay_episodes`` and staying there; None (constant rates) when
+    ``lr_end == 1``. A fixed episode count rather than the run's budget, so that a run resumed
+    to a larger budget matches one trained straight to it (as the exploration noise decays)."""
+    if lr_end == 1.0:
+        return None
+    if episode is None:
+        raise ValueError("a decaying learning rate (lr_end != 1) needs the episode")
     frac = jnp.clip(jnp.asarray(episode, jnp.float32) / max(decay_episodes, 1), 0.0, 1.0)
     return 1.0 + frac * (lr_end - 1.0)
 
 
 def scale_updates(updates, factor):
-    """Optimizer updates times ``factor``: for Adam, exactly a learning rate times ``factor``
-    (its moment estimates do not depend on the learning rate)."""
+    """Optimizer updates times ``factor`` (None: unchanged). For Adam this is exactly the
+    learning rate times ``factor``: its moment estimates do not depend on the learning rate."""
+    if factor is None:
+        return updates
     return jax.tree.map(lambda u: u * factor, updates)
 
 

@@ -236,15 +236,6 @@ class DDPG:
         eps = jnp.clip(eps, -c.target_noise_clip, c.target_noise_clip)
         return feats.at[..., :vd].set(jnp.clip(feats[..., :vd] + eps, -1.0, 1.0))
 
-    def _lr(self, episode):
-        """The learning-rate multiplier, or None when the rates are constant."""
-        c = self.cfg
-        if c.lr_end == 1.0:
-            return None
-        if episode is None:
-            raise ValueError("a decaying learning rate (lr_end != 1) needs the episode")
-        return lr_factor(episode, c.lr_end, c.lr_decay_episodes)
-
     @property
     def update_period(self) -> int:
         """Updates per actor step (the loop groups updates by this cycle)."""
@@ -295,9 +286,8 @@ class DDPG:
 
         c_loss, c_grad = jax.value_and_grad(critic_loss)(ds.critic)
         c_upd, c_opt = self.critic_tx.update(c_grad, ds.critic_opt, ds.critic)
-        lr = self._lr(episode)
-        if lr is not None:
-            c_upd = scale_updates(c_upd, lr)
+        lr = lr_factor(episode, self.cfg.lr_end, self.cfg.lr_decay_episodes)
+        c_upd = scale_updates(c_upd, lr)
         critic = optax.apply_updates(ds.critic, c_upd)
 
         obs = jax.vmap(env.observe)(batch.state)  # [B, n, obs_dim]: no parameters in it
@@ -317,8 +307,7 @@ class DDPG:
             return new, {"critic_loss": c_loss, "actor_loss": jnp.zeros_like(c_loss)}
         a_loss, a_grad = jax.value_and_grad(actor_loss)(ds.actor)
         a_upd, a_opt = self.actor_tx.update(a_grad, ds.actor_opt, ds.actor)
-        if lr is not None:
-            a_upd = scale_updates(a_upd, lr)
+        a_upd = scale_updates(a_upd, lr)
         actor = optax.apply_updates(ds.actor, a_upd)
         if phase is not None:
             a_loss = a_loss * period

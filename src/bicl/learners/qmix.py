@@ -209,11 +209,7 @@ class QMIX:
 
         loss, grads = jax.value_and_grad(loss_fn)(qs.params)
         upd, opt = self.tx.update(grads, qs.opt, qs.params)
-        c = self.cfg
-        if c.lr_end != 1.0:
-            if episode is None:
-                raise ValueError("a decaying learning rate (lr_end != 1) needs the episode")
-            upd = scale_updates(upd, lr_factor(episode, c.lr_end, c.lr_decay_episodes))
+        upd = scale_updates(upd, lr_factor(episode, self.cfg.lr_end, self.cfg.lr_decay_episodes))
         params = optax.apply_updates(qs.params, upd)
         target_p = soft_update(qs.target, params, self.cfg.tau)
         return QMIXState(params=params, target=target_p, opt=opt), {"td_loss": loss}
