@@ -425,3 +425,43 @@ def test_qmix_lr_decay_equals_adam_at_the_scaled_rate(episode):
     )
     with pytest.raises(ValueError, match="needs the episode"):
         decaying.update(st, batch, jax.random.PRNGKey(1))
+
+
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_qmix_overestimate_weight_scales_only_overestimates(sign):
+    """``qmix.overestimate_weight = 0.25``: when every target lies far above Q_tot (reward
+    +100) the TD loss is the plain one; when every target lies far below (reward -100) it is a
+    quarter of it. Out-of-range weights are refused."""
+    from bicl.transition import Transition
+
+    env = bicl.make("graph/dense_3_5/0")
+
+    def learner(**kw):
+        cfg = QMIXBaselineConfig(qmix=QMIXConfig(hidden=SMALL, mixer_embed=16, **kw))
+        return get_algorithm("qmix")(env, _small_train(), cfg).learner
+
+    plain, optimistic = learner(), learner(overestimate_weight=0.25)
+    ks = jax.random.split(jax.random.PRNGKey(5), 2)
+    n, B = env.n_robots, 32
+    states = _random_states(env, ks[0], B)
+    # staying without a guard (option node * Y of the product codec) is valid in every state
+    batch = Transition(
+        state=states,
+        x=jnp.zeros((B, n), jnp.int32),
+        y=jnp.zeros((B, n), jnp.int32),
+        reward=jnp.full((B,), 100.0 * sign),
+        next_state=_random_states(env, ks[1], B),
+        terminated=jnp.zeros((B,), bool),
+        valid=jnp.ones((B,), bool),
+        ended=jnp.zeros((B,), bool),
+        extra=(states.node * plain.codec.n_guards).astype(jnp.int32),
+    )
+    st = plain.init(jax.random.PRNGKey(0))
+    _, a = plain.update(st, batch, jax.random.PRNGKey(1))
+    _, b = optimistic.update(st, batch, jax.random.PRNGKey(1))
+    expected = 1.0 if sign > 0 else 0.25
+    assert float(a["td_loss"]) > 1e3
+    np.testing.assert_allclose(float(b["td_loss"]), expected * float(a["td_loss"]), rtol=1e-5)
+    for bad in (0.0, 1.5):
+        with pytest.raises(ValueError, match="overestimate_weight must be in"):
+            learner(overestimate_weight=bad)

@@ -89,6 +89,12 @@ class QMIXConfig:
     # value, ppo.value_time). A feature that grows along every episode is what lets the
     # mixer's gain run away (the graph QMIX diverged with it; docs/baselines.md)
     mixer_time: str = struct.field(pytree_node=False, default="auto")
+    # weight of a sample's squared TD error when Q_tot lies above its target (1 = plain
+    # QMIX). Below 1 the learner is optimistic, like hysteretic Q-learning (Matignon et al.
+    # 2007) or the optimistic weighting of Weighted QMIX (Rashid et al. 2020): a move whose
+    # value is pulled down only by a teammate's exploratory move keeps most of its value
+    # (docs/quality.md)
+    overestimate_weight: float = struct.field(pytree_node=False, default=1.0)
 
 
 @struct.dataclass
@@ -110,6 +116,10 @@ class QMIX:
         gamma: float,
         bootstrap_truncation: bool = True,
     ):
+        if not 0.0 < cfg.overestimate_weight <= 1.0:
+            raise ValueError(
+                f"qmix.overestimate_weight must be in (0, 1], got {cfg.overestimate_weight}"
+            )
         self.env, self.codec, self.cfg, self.gamma = env, codec, cfg, gamma
         continuous = isinstance(env.move_space, ContinuousMoves)
         ln = on_off_auto(cfg.layer_norm, continuous, "qmix.layer_norm")
@@ -205,7 +215,10 @@ class QMIX:
 
         def loss_fn(p):
             q = q_tot(p, now, batch.extra)
-            return jnp.sum(w * (q - target) ** 2) / norm
+            err = q - target
+            # optimism: overestimates (err > 0) weigh overestimate_weight, the rest 1
+            weight = w * jnp.where(err > 0, self.cfg.overestimate_weight, 1.0)
+            return jnp.sum(weight * err**2) / norm
 
         loss, grads = jax.value_and_grad(loss_fn)(qs.params)
         upd, opt = self.tx.update(grads, qs.opt, qs.params)
