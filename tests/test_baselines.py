@@ -26,7 +26,7 @@ from bicl.evaluation import rollout
 from bicl.learners.codecs import ProductCodec
 from bicl.learners.ddpg import DDPGConfig
 from bicl.learners.ppo import PPOConfig, gae
-from bicl.learners.qmix import QMIXConfig
+from bicl.learners.qmix import QMIXConfig, QMIXRecord
 from bicl.training.trainer import init_runs, make_chunk, stack_hparams
 
 SMALL = (32, 32)
@@ -412,7 +412,10 @@ def test_qmix_lr_decay_equals_adam_at_the_scaled_rate(episode):
         terminated=jnp.zeros((B,), bool),
         valid=jnp.ones((B,), bool),
         ended=jnp.zeros((B,), bool),
-        extra=jax.random.randint(ks[3], (B, n), 0, decaying.codec.n_options),
+        extra=QMIXRecord(
+            options=jax.random.randint(ks[3], (B, n), 0, decaying.codec.n_options),
+            explored=jnp.zeros((B,), bool),
+        ),
     )
     st = decaying.init(jax.random.PRNGKey(0))
     a, _ = decaying.update(st, batch, jax.random.PRNGKey(1), episode=jnp.int32(episode))
@@ -454,7 +457,10 @@ def test_qmix_overestimate_weight_scales_only_overestimates(sign):
         terminated=jnp.zeros((B,), bool),
         valid=jnp.ones((B,), bool),
         ended=jnp.zeros((B,), bool),
-        extra=(states.node * plain.codec.n_guards).astype(jnp.int32),
+        extra=QMIXRecord(
+            options=(states.node * plain.codec.n_guards).astype(jnp.int32),
+            explored=jnp.zeros((B,), bool),
+        ),
     )
     st = plain.init(jax.random.PRNGKey(0))
     _, a = plain.update(st, batch, jax.random.PRNGKey(1))

@@ -208,3 +208,20 @@ def test_run_block_sizes(monkeypatch):
     assert trainer.run_block(0, 5) == 1
     monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
     assert trainer.run_block(0, 5) == 5
+
+
+def test_graph_upper_level_cuts_windows_at_exploration_by_default():
+    """Bi-CL's graph upper level cuts its n-step windows at exploratory steps (the measured
+    default, docs/quality.md); the QMIX baseline's learner does not; a window's cut is its
+    steps' ``explored`` flags."""
+    from bicl.algos.qmix import QMIXBaseline
+
+    env = bicl.make("graph/dense_3_5/0")
+    algo = BiCL(env, TrainConfig())
+    assert algo.upper.cfg.cut_at_exploration and algo.upper.cfg.n_step == 5
+    tr = algo._template(algo.upper.init(jax.random.PRNGKey(0)))
+    seq = jax.tree.map(lambda x: jnp.stack([x] * 4)[None], tr)
+    flags = jnp.asarray([[False, True, True, False]])
+    got = algo.buffer.cut(seq.replace(extra=seq.extra.replace(explored=flags)))
+    np.testing.assert_array_equal(np.asarray(got), np.asarray(flags))
+    assert QMIXBaseline(env, TrainConfig()).buffer.cut is None

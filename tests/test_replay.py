@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 import bicl
 from bicl.algos.base import HParams, TrainConfig
-from bicl.algos.qmix import QMIXBaseline
+from bicl.algos.qmix import QMIXBaseline, QMIXBaselineConfig
 from bicl.replay import make_replay, nstep_transition
 from bicl.transition import Transition
 
@@ -25,11 +25,14 @@ def _transition(v=None, **fields) -> Transition:
     return Transition(**full, valid=fields["valid"], ended=fields["ended"], extra=v)
 
 
-def _plain_nstep(reward, valid, ended, terminated, gamma):
-    """One window by hand: walk forward until a step is invalid or the previous one ended."""
+def _plain_nstep(reward, valid, ended, terminated, gamma, cut=None):
+    """One window by hand: walk forward until a step is invalid, the previous one ended, or
+    (from the second step on) the step is cut."""
     g, m = 0.0, 0
     for k in range(len(reward)):
         if not valid[k] or (k > 0 and ended[k - 1]):
+            break
+        if k > 0 and cut is not None and cut[k]:
             break
         g += gamma**k * reward[k]
         m += 1
@@ -43,13 +46,16 @@ def _plain_nstep(reward, valid, ended, terminated, gamma):
     b=st.integers(1, 4),
     gamma=st.floats(0.5, 1.0),
     seed=st.integers(0, 2**31 - 1),
+    with_cut=st.booleans(),
 )
-def test_nstep_transition_matches_plain_loop(n, b, gamma, seed):
+def test_nstep_transition_matches_plain_loop(n, b, gamma, seed, with_cut):
+    """Also with a ``cut`` (exploratory steps ending a window before them, Watkins-style)."""
     rng = np.random.default_rng(seed)
     reward = rng.normal(size=(b, n)).astype(np.float32)
     valid = rng.random((b, n)) < 0.8
     ended = rng.random((b, n)) < 0.3
     terminated = ended & (rng.random((b, n)) < 0.5)
+    cut = rng.random((b, n)) < 0.3 if with_cut else None
     seq = _transition(
         state=jnp.arange(b * n, dtype=jnp.float32).reshape(b, n),
         next_state={"pos": jnp.asarray(rng.normal(size=(b, n, 3)), jnp.float32)},
@@ -58,9 +64,12 @@ def test_nstep_transition_matches_plain_loop(n, b, gamma, seed):
         ended=jnp.asarray(ended),
         terminated=jnp.asarray(terminated),
     )
-    out = nstep_transition(seq, gamma)
+    out = nstep_transition(seq, gamma, None if cut is None else jnp.asarray(cut))
     for i in range(b):
-        g, m, last, term = _plain_nstep(reward[i], valid[i], ended[i], terminated[i], gamma)
+        row_cut = None if cut is None else cut[i]
+        g, m, last, term = _plain_nstep(
+            reward[i], valid[i], ended[i], terminated[i], gamma, row_cut
+        )
         np.testing.assert_allclose(out.reward[i], g, rtol=1e-5, atol=1e-5)
         np.testing.assert_allclose(out.discount[i], gamma**m, rtol=1e-5)
         want_next = seq.next_state["pos"][i, last]
@@ -127,7 +136,7 @@ def test_qmix_nstep_target_uses_the_buffer_discount():
         reward=jnp.asarray([0.0, 1.0, 2.0, 3.0]),
         discount=jnp.asarray([0.0, 0.5, 1.0, 0.25]),
     )
-    q = learner.q_tot(st_.learner.params, s, batch.extra[0])
+    q = learner.q_tot(st_.learner.params, s, batch.extra.options[0])
     qa = learner.greedy_options(st_.learner, s)
     q_next = learner.q_tot(st_.learner.target, s, qa)
     target = batch.reward + batch.discount * q_next
@@ -162,3 +171,37 @@ def test_masked_add_is_a_no_op_when_inactive(n_step, active, seed):
             plain = buf.add(plain, batch)
     for a, b in zip(jax.tree.leaves(masked), jax.tree.leaves(plain), strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+@pytest.mark.parametrize("cut", [False, True])
+def test_qmix_explore_record_and_window_cut(cut):
+    """QMIX's record flags a step as explored exactly when some robot's option differs from
+    its greedy one; with ``qmix.cut_at_exploration`` the buffer's windows are cut there."""
+    from bicl.learners.qmix import QMIXConfig
+
+    env = bicl.make("graph/dense_3_10/0")
+    cfg = QMIXBaselineConfig(qmix=QMIXConfig(hidden=(16,), mixer_embed=8, cut_at_exploration=cut))
+    algo = QMIXBaseline(env, TrainConfig(batch_size=4, warmup=1), cfg)
+    learner = algo.learner
+    qs = learner.init(jax.random.PRNGKey(0))
+    s = env.reset(jax.random.PRNGKey(0))
+    greedy = np.asarray(learner.greedy_options(qs, s))
+    flags = []
+    mid = jnp.asarray(2100, jnp.int32)  # epsilon about 1/3: some steps greedy, some not
+    for k in range(40):
+        _, rec = learner.explore(qs, s, jax.random.PRNGKey(k), mid)
+        differs = bool(np.any(np.asarray(rec.options) != greedy))
+        assert bool(rec.explored) == differs
+        flags.append(differs)
+    assert any(flags) and not all(flags)  # both kinds occur
+    late = jnp.asarray(10**6, jnp.int32)
+    greedy_cfg = QMIXConfig(hidden=(16,), mixer_embed=8, eps_end=0.0)
+    no_eps = QMIXBaseline(env, TrainConfig(), QMIXBaselineConfig(qmix=greedy_cfg)).learner
+    _, rec = no_eps.explore(no_eps.init(jax.random.PRNGKey(0)), s, jax.random.PRNGKey(1), late)
+    assert not bool(rec.explored)
+    seq = jax.tree.map(lambda x: jnp.stack([x] * 3)[None], algo._template(qs))
+    seq = seq.replace(extra=seq.extra.replace(explored=jnp.asarray([[False, True, False]])))
+    got = algo.buffer.cut
+    assert (got is not None) == cut
+    if cut:
+        np.testing.assert_array_equal(np.asarray(got(seq)), [[False, True, False]])

@@ -30,19 +30,21 @@ def make_replay(
     n_step: int = 1,
     n_envs: int = 1,
     gamma: float = 1.0,
+    cut=None,
 ):
     """A FIFO buffer; ``add`` takes a leading batch axis of envs (``n_envs`` of them).
 
     Transitions (:class:`bicl.transition.Transition`) are whole pytrees (env states included),
     so a learner can recompute any observation or mask it needs from the stored states instead
     of the buffer knowing about it. With ``n_step > 1`` samples carry a ``discount`` (see
-    :func:`nstep_transition`).
+    :func:`nstep_transition`); ``cut`` (a function of a sampled window, see there) stops a
+    window at an exploratory step.
     """
     if n_step < 1:
         raise ValueError(f"n_step must be >= 1, got {n_step}")
     if n_step == 1:
         return ItemReplay(capacity, min_size, batch_size, add_batch)
-    return NStepReplay(capacity, min_size, batch_size, n_envs, n_step, gamma)
+    return NStepReplay(capacity, min_size, batch_size, n_envs, n_step, gamma, cut)
 
 
 def _keep_index(new, old, active: jax.Array):
@@ -93,9 +95,10 @@ class ItemReplay:
         return self._buf.sample(state, key)
 
 
-def replay_for(train, n_step: int = 1):
+def replay_for(train, n_step: int = 1, cut=None):
     """The replay buffer of a ``TrainConfig`` (capacity, warm-up, batch, envs, gamma) for a
-    learner with ``n_step`` targets: what every off-policy algorithm builds."""
+    learner with ``n_step`` targets (and its window ``cut``, if any): what every off-policy
+    algorithm builds."""
     return make_replay(
         train.buffer_size,
         max(train.warmup, 1),
@@ -103,6 +106,7 @@ def replay_for(train, n_step: int = 1):
         n_step=n_step,
         n_envs=train.n_envs,
         gamma=train.gamma,
+        cut=cut,
     )
 
 
@@ -111,18 +115,23 @@ class NStepSample:
     experience: Transition
 
 
-def nstep_transition(seq: Transition, gamma: float) -> Transition:
+def nstep_transition(seq: Transition, gamma: float, cut: jax.Array | None = None) -> Transition:
     """One n-step transition per window of ``seq`` (leaves ``[B, n, ...]``, time order).
 
     Step ``k`` of a window counts when it is valid and no earlier step of the window ended its
-    episode, so a window never reaches into the next episode. With ``m`` counted steps the
-    result has the first step's fields, ``reward = sum_k gamma^k r_k`` over counted steps,
+    episode, so a window never reaches into the next episode. With ``cut`` (bool ``[B, n]``)
+    a step ``k >= 1`` marked there ends the window before it, as Watkins's Q(lambda) cuts its
+    trace at an exploratory action: the return then bootstraps from the state where the
+    exploration began, so it is the greedy policy's, not the behaviour's. With ``m`` counted
+    steps the result has the first step's fields, ``reward = sum_k gamma^k r_k`` over counted steps,
     ``next_state`` and ``terminated`` of the last counted step, and ``discount = gamma^m``
     (the TD target is ``reward + discount (1 - terminated) Q(next_state)``).
     """
     valid, ended = seq.valid, seq.ended
     b, n = valid.shape
     before = jnp.concatenate([jnp.ones((b, 1), bool), ~ended[:, :-1]], axis=1)
+    if cut is not None:
+        before = before & jnp.concatenate([jnp.ones((b, 1), bool), ~cut[:, 1:]], axis=1)
     counted = jnp.cumprod(valid & before, axis=1).astype(bool)
     m = counted.sum(axis=1)
     powers = gamma ** jnp.arange(n, dtype=jnp.float32)
@@ -144,8 +153,12 @@ def nstep_transition(seq: Transition, gamma: float) -> Transition:
 class NStepReplay:
     """n-step replay over a flashbax trajectory buffer (one time-ordered row per env)."""
 
-    def __init__(self, capacity: int, min_size: int, batch_size: int, n_envs: int, n: int, gamma):
-        self.gamma = gamma
+    def __init__(
+        self, capacity: int, min_size: int, batch_size: int, n_envs: int, n: int, gamma, cut=None
+    ):
+        # cut: None, or a function of a sampled window (Transition, leaves [B, n, ...]) giving
+        # bool[B, n], the steps that end a window before them (nstep_transition)
+        self.gamma, self.cut = gamma, cut
         self._max_time = max(capacity // n_envs, n)
         self._buf = fbx.make_trajectory_buffer(
             add_batch_size=n_envs,
@@ -175,7 +188,8 @@ class NStepReplay:
 
     def sample(self, state, key: jax.Array) -> NStepSample:
         seq = self._buf.sample(state, key).experience
-        return NStepSample(experience=nstep_transition(seq, self.gamma))
+        cut = None if self.cut is None else self.cut(seq)
+        return NStepSample(experience=nstep_transition(seq, self.gamma, cut))
 
 
 def discount(batch: Transition, gamma: float):

@@ -40,7 +40,7 @@ class OffPolicyBaseline(Algorithm):
     def __init__(self, env, train, cfg=None):
         super().__init__(env, train, cfg)
         self.learner = self.make_learner()
-        self.buffer = replay_for(train, self.learner.cfg.n_step)
+        self.buffer = replay_for(train, self.learner.cfg.n_step, self.learner.window_cut())
         config = LoopConfig.of(train, self.learner)
         self.loop = OffPolicyLoop(env, config, self.buffer, self._act, self._learn, self.loss_names)
 

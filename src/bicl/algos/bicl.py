@@ -38,11 +38,14 @@ class BiCLConfig:
     The route upper level makes 16 updates per lock-step env step, two per transition rather
     than Algorithm 1's one: at the paper's 6000 episodes that closed a third of the gap to
     the exact optimum on N3_M3 and N4_M4, and no other setting measured did
-    (``docs/quality.md``); it doubles the training time.
+    (``docs/quality.md``); it doubles the training time. The graph upper level's n-step
+    windows end at exploratory steps (``qmix.cut_at_exploration``), which at the paper's
+    10000 episodes brought the graphs measured much closer to their optima
+    (``docs/quality.md``).
     """
 
     ddpg: DDPGConfig = DDPGConfig(updates_per_step=16)
-    qmix: QMIXConfig = QMIXConfig()
+    qmix: QMIXConfig = QMIXConfig(cut_at_exploration=True)
     imitation: ImitationConfig = ImitationConfig()
 
 
@@ -78,7 +81,7 @@ class BiCL(Algorithm):
             )
             self.upper_losses = ("td_loss",)
         self.eta = Imitation(env, self.cfg.imitation)
-        self.buffer = replay_for(train, self.upper.cfg.n_step)
+        self.buffer = replay_for(train, self.upper.cfg.n_step, self.upper.window_cut())
 
     # -- state ----------------------------------------------------------------------------
     def _template(self, upper) -> Transition:

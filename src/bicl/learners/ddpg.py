@@ -172,6 +172,11 @@ class DDPG:
         )
         self.critic_in = env.state_dim + env.n_robots * codec.feature_dim
 
+    def window_cut(self):
+        """None: n-step windows are never cut (Gaussian noise is on every step, so no step is
+        greedy; see :meth:`bicl.learners.qmix.QMIX.window_cut`)."""
+        return None
+
     def init(self, key: jax.Array) -> DDPGState:
         ka, kc = jax.random.split(key)
         actor = self.actor.init(ka, jnp.zeros((self.env.n_robots, self.env.obs_dim)))

@@ -95,6 +95,18 @@ class QMIXConfig:
     # value is pulled down only by a teammate's exploratory move keeps most of its value
     # (docs/quality.md)
     overestimate_weight: float = struct.field(pytree_node=False, default=1.0)
+    # n-step windows end before a step where some robot took an exploratory (non-greedy)
+    # option, as Watkins's Q(lambda) cuts its trace: the targets are then the greedy team's
+    # returns, not returns mixed with teammates' random moves (bicl.replay.nstep_transition)
+    cut_at_exploration: bool = struct.field(pytree_node=False, default=False)
+
+
+@struct.dataclass
+class QMIXRecord:
+    """What :meth:`QMIX.explore` records of a step (the transition's ``extra``)."""
+
+    options: jax.Array  # int32[n]: the option indices taken
+    explored: jax.Array  # bool: some robot's option was a random draw other than its greedy one
 
 
 @struct.dataclass
@@ -160,14 +172,22 @@ class QMIX:
         return self.codec.decode(self.env, state, self.greedy_options(qs, state))
 
     def explore(self, qs: QMIXState, state, key, episode):
-        """Epsilon-greedy over valid actions: ``((x, y or None), option indices)``."""
+        """Epsilon-greedy over valid actions: ``((x, y or None), QMIXRecord)``."""
         k_u, k_r = jax.random.split(key)
         mask = self.codec.mask(self.env, state)
         rand = jax.random.categorical(k_r, masked_logits(jnp.zeros(mask.shape), mask))
         greedy = self.greedy_options(qs, state)
         take_random = jax.random.uniform(k_u, greedy.shape) < self.epsilon(episode)
         a = jnp.where(take_random, rand, greedy).astype(jnp.int32)
-        return self.codec.decode(self.env, state, a), a
+        record = QMIXRecord(options=a, explored=jnp.any(a != greedy))
+        return self.codec.decode(self.env, state, a), record
+
+    def window_cut(self):
+        """The n-step replay's ``cut`` (:func:`bicl.replay.nstep_transition`): the sampled
+        window's exploratory steps when ``cut_at_exploration``, else None."""
+        if not self.cfg.cut_at_exploration:
+            return None
+        return lambda seq: seq.extra.explored
 
     def q_tot(self, params, state, a) -> jax.Array:
         u = self.utilities(params["agent"], state)
@@ -186,7 +206,7 @@ class QMIX:
         episode: jax.Array | None = None,
     ):
         """One TD step (double-Q targets) on a batch of transitions whose ``extra`` is the
-        option indices :meth:`explore` returned (``discount`` set by an n-step buffer).
+        :class:`QMIXRecord` :meth:`explore` returned (``discount`` set by an n-step buffer).
         ``phase`` is the caller's update cycle (QMIX has a cycle of 1, so it changes nothing);
         ``episode`` (the training episode) sets the learning-rate decay when ``lr_end != 1``."""
         env = self.env
@@ -214,7 +234,7 @@ class QMIX:
         target = jax.lax.stop_gradient(batch.reward + gamma * not_term * q_next)
 
         def loss_fn(p):
-            q = q_tot(p, now, batch.extra)
+            q = q_tot(p, now, batch.extra.options)
             err = q - target
             # optimism: overestimates (err > 0) weigh overestimate_weight, the rest 1
             weight = w * jnp.where(err > 0, self.cfg.overestimate_weight, 1.0)
