@@ -21,15 +21,17 @@ def _prefer_plain_xla_cpu_fusions() -> None:
 _prefer_plain_xla_cpu_fusions()
 
 
+SINGLE_THREAD_OPS = "--xla_cpu_multi_thread_eigen=false"  # also the Ray workers' (scale/)
+
+
 def _one_thread_per_op() -> None:
     # Ray workers run single-threaded Eigen ops (several tasks share a node), and on some CPUs
     # the multi-threaded ops round differently (other params_sha256 on an AMD EPYC), so the
     # in-process backend runs them too: the same numbers in process and on Ray
     # (docs/scale.md). A user's own setting stays.
-    flag = "xla_cpu_multi_thread_eigen"
     flags = _os.environ.get("XLA_FLAGS", "")
-    if flag not in flags:
-        _os.environ["XLA_FLAGS"] = f"{flags} --{flag}=false".strip()
+    if "xla_cpu_multi_thread_eigen" not in flags:
+        _os.environ["XLA_FLAGS"] = f"{flags} {SINGLE_THREAD_OPS}".strip()
 
 
 _one_thread_per_op()

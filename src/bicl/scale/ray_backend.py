@@ -21,12 +21,9 @@ import warnings
 from collections.abc import Iterable, Iterator
 from typing import Any
 
+from bicl._xla import SINGLE_THREAD_OPS
 from bicl.errors import BiclError
 from bicl.scale.blocks import Block, BlockResult, compute_block
-
-#: the XLA flag that keeps one XLA op on one thread (the task's device threads are its only
-#: parallelism); checked to leave results bit-identical
-SINGLE_THREAD_OPS = "--xla_cpu_multi_thread_eigen=false"
 
 
 class BackendUnavailable(BiclError):
