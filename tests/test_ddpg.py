@@ -243,3 +243,28 @@ def test_lr_decay_equals_adam_at_the_scaled_learning_rate(episode):
     assert max(moved) > 0.0
     with pytest.raises(ValueError, match="needs the episode"):
         decaying.update(st, _batch(env, jax.random.PRNGKey(9)), jax.random.PRNGKey(0))
+
+
+@pytest.mark.parametrize("ln", [False, True])
+def test_critic_layer_norm_normalises_each_hidden_layer(ln):
+    """With ``critic_layer_norm`` every hidden pre-activation of the critic is normalised
+    (zero mean, unit variance over the layer) before its ReLU: checked against a plain numpy
+    forward pass of the critic's own parameters."""
+    env, ddpg = _learner(twin_critic=False, critic_layer_norm=ln)
+    st = ddpg.init(jax.random.PRNGKey(0))
+    params = st.critic["params"]
+    assert any("LayerNorm" in k for k in params) == ln
+    x = np.asarray(jax.random.normal(jax.random.PRNGKey(1), (ddpg.critic_in,)))
+    h = x
+    for i in range(len(ddpg.cfg.hidden)):
+        d = params[f"Dense_{i}"]
+        h = h @ np.asarray(d["kernel"]) + np.asarray(d["bias"])
+        if ln:
+            g = params[f"LayerNorm_{i}"]
+            h = (h - h.mean()) / np.sqrt(h.var() + 1e-6)
+            h = h * np.asarray(g["scale"]) + np.asarray(g["bias"])
+        h = np.maximum(h, 0.0)
+    last = params[f"Dense_{len(ddpg.cfg.hidden)}"]
+    want = h @ np.asarray(last["kernel"]) + np.asarray(last["bias"])
+    got = ddpg.critic.apply(st.critic, jnp.asarray(x))
+    np.testing.assert_allclose(np.asarray(got), want, rtol=1e-4, atol=1e-5)

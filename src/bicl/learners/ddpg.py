@@ -131,6 +131,9 @@ class DDPGConfig:
     # lr_decay_episodes (networks.lr_factor); lr_end = 1 = constant
     lr_end: float = struct.field(pytree_node=False, default=1.0)
     lr_decay_episodes: int = struct.field(pytree_node=False, default=6000)
+    # LayerNorm before each hidden ReLU of the critics (as RLPD / PQN use to keep TD stable
+    # at many updates per transition); the actors stay plain
+    critic_layer_norm: bool = struct.field(pytree_node=False, default=False)
 
 
 @struct.dataclass
@@ -161,7 +164,7 @@ class DDPG:
         auto = not bootstrap_truncation
         self.critic_time = on_off_auto(cfg.critic_time, auto, "ddpg.critic_time")
         self.actor = PerRobot(MLP(cfg.hidden, codec.raw_dim, out_scale=0.1), env.n_robots)
-        self.critic = MLP(cfg.hidden, 1)
+        self.critic = MLP(cfg.hidden, 1, layer_norm=cfg.critic_layer_norm)
         # flatten: one fused Adam update over a single vector instead of one per leaf (the
         # same arithmetic, far fewer small XLA CPU ops on the per-step update path)
         self.actor_tx = optax.flatten(
