@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
+from jax.flatten_util import ravel_pytree
 
 import bicl
 from bicl.envs.route import RouteState
@@ -268,3 +269,73 @@ def test_critic_layer_norm_normalises_each_hidden_layer(ln):
     want = h @ np.asarray(last["kernel"]) + np.asarray(last["bias"])
     got = ddpg.critic.apply(st.critic, jnp.asarray(x))
     np.testing.assert_allclose(np.asarray(got), want, rtol=1e-4, atol=1e-5)
+
+
+def test_grid_best_matches_a_loop_over_robots_and_points():
+    env, ddpg = _learner(grid_points=5)
+    st = ddpg.init(jax.random.PRNGKey(3))
+    batch = _batch(env, jax.random.PRNGKey(4), n=4)
+    grid = [-1.0, -0.5, 0.0, 0.5, 1.0]
+    for b in range(4):
+        s = jax.tree.map(lambda a, b=b: a[b], batch.state)
+        feats = batch.extra[b]
+        target, q_best, q_now = ddpg.grid_best(st.critic, s, feats)
+        assert float(q_now) == pytest.approx(float(ddpg.q(st.critic, s, feats)), abs=1e-6)
+        for i in range(env.n_robots):
+            values = [float(ddpg.q(st.critic, s, feats.at[i, 0].set(g))) for g in grid]
+            assert float(target[i]) == grid[int(np.argmax(values))]
+            assert float(q_best[i]) == pytest.approx(max(values), abs=1e-6)
+
+
+def test_grid_pull_counts_only_robots_whose_grid_best_is_better():
+    env, ddpg = _learner(grid_points=7)
+    st = ddpg.init(jax.random.PRNGKey(5))
+    batch = _batch(env, jax.random.PRNGKey(6), n=8)
+    for b in range(8):
+        s = jax.tree.map(lambda a, b=b: a[b], batch.state)
+        feats = batch.extra[b]
+        target, q_best, q_now = ddpg.grid_best(st.critic, s, feats)
+        want = sum(
+            (float(feats[i, 0]) - float(target[i])) ** 2
+            for i in range(env.n_robots)
+            if float(q_best[i]) > float(q_now)
+        )
+        assert float(ddpg.grid_pull(st.critic, s, feats)) == pytest.approx(want, abs=1e-6)
+    # a robot moved onto its own grid best has nothing better left on the grid
+    one = jax.tree.map(lambda a: a[0], batch.state)
+    t, _, _ = ddpg.grid_best(st.critic, one, batch.extra[0])
+    on_best = batch.extra[0].at[0, 0].set(t[0])
+    t2, q2, q_now2 = ddpg.grid_best(st.critic, one, on_best)
+    assert float(q2[0]) <= float(q_now2) + 1e-6 and float(t2[0]) == float(t[0])
+
+
+def test_actor_loss_adds_the_weighted_grid_pull():
+    """With one actor step per update, the reported actor loss with the grid search is the
+    plain one plus grid_weight x the batch mean of the pull (the critic step is the same)."""
+    env, plain = _learner(policy_delay=1)
+    _, grid = _learner(policy_delay=1, grid_points=9, grid_weight=0.5)
+    st = plain.init(jax.random.PRNGKey(7))
+    batch = _batch(env, jax.random.PRNGKey(8), n=16)
+    new_p, lp = plain.update(st, batch, jax.random.PRNGKey(9))
+    new_g, lg = grid.update(st, batch, jax.random.PRNGKey(9))
+    kernel = [np.asarray(n.critic["params"]["Dense_0"]["kernel"]) for n in (new_p, new_g)]
+    np.testing.assert_allclose(*kernel)
+    obs = jax.vmap(env.observe)(batch.state)
+    raw = plain.actor.apply(st.actor, obs)
+    pulls = []
+    for b in range(16):
+        s = jax.tree.map(lambda a, b=b: a[b], batch.state)
+        feats = plain.codec.features(env, s, raw[b], None)
+        pulls.append(float(grid.grid_pull(new_g.critic, s, feats)))
+    assert max(pulls) > 0  # the check below compares something
+    assert float(lg["actor_loss"]) == pytest.approx(
+        float(lp["actor_loss"]) + 0.5 * np.mean(pulls), rel=1e-4, abs=1e-5
+    )
+    actors = [np.asarray(ravel_pytree(n.actor)[0]) for n in (new_p, new_g)]
+    assert not np.allclose(*actors)
+
+
+@pytest.mark.parametrize("points", [1, -2])
+def test_grid_points_are_checked(points):
+    with pytest.raises(ValueError, match="grid_points"):
+        _learner(grid_points=points)

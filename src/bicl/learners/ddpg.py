@@ -134,6 +134,13 @@ class DDPGConfig:
     # LayerNorm before each hidden ReLU of the critics (as RLPD / PQN use to keep TD stable
     # at many updates per transition); the actors stay plain
     critic_layer_norm: bool = struct.field(pytree_node=False, default=False)
+    # grid actor search: on each actor step, every robot's velocity is also tried at this many
+    # evenly spaced points of [-v_max, v_max] (the teammates' at their actors' values); where
+    # the critic's best point beats the actor's own velocity, the actor is also pulled towards
+    # it (squared error in units of v_max, weight grid_weight). The policy gradient alone only
+    # climbs the critic's nearest hill; 0 = off
+    grid_points: int = struct.field(pytree_node=False, default=0)
+    grid_weight: float = struct.field(pytree_node=False, default=1.0)
 
 
 @struct.dataclass
@@ -174,6 +181,10 @@ class DDPG:
             optax.chain(optax.clip_by_global_norm(cfg.grad_clip), optax.adam(cfg.critic_lr))
         )
         self.critic_in = env.state_dim + env.n_robots * codec.feature_dim
+        if cfg.grid_points == 1 or cfg.grid_points < 0:
+            raise ValueError(f"ddpg.grid_points must be 0 (off) or >= 2, got {cfg.grid_points}")
+        if cfg.grid_points and codec.velocity_dim != 1:
+            raise ValueError("ddpg.grid_points needs one velocity column per robot")
 
     def window_cut(self):
         """None: n-step windows are never cut (Gaussian noise is on every step, so no step is
@@ -236,6 +247,29 @@ class DDPG:
             # differentiates one critic, not both (12% of a Bi-CL route actor update)
             critic_params = jax.tree.map(lambda a: a[0], critic_params)
         return self.critic.apply(critic_params, inp)[0]
+
+    def grid_best(self, critic_params, state, feats: jax.Array):
+        """Per robot, the best of ``grid_points`` velocities by the first critic, the others'
+        features held at ``feats`` [n, f]: ``(velocity [n], its value [n], value of feats)``."""
+        grid = jnp.linspace(-1.0, 1.0, self.cfg.grid_points)
+        n = self.env.n_robots
+
+        def value(i, g):
+            return self.q(critic_params, state, feats.at[i, 0].set(g))
+
+        qg = jax.vmap(lambda i: jax.vmap(lambda g: value(i, g))(grid))(jnp.arange(n))  # [n, G]
+        best = jnp.argmax(qg, axis=1)
+        return grid[best], qg.max(axis=1), self.q(critic_params, state, feats)
+
+    def grid_pull(self, critic_params, state, feats: jax.Array) -> jax.Array:
+        """Squared distance of each robot's velocity feature to its grid best, summed over the
+        robots whose grid best beats the actors' joint action (see ``DDPGConfig.grid_points``);
+        the target and the comparison carry no gradient."""
+        target, q_best, q_now = jax.lax.stop_gradient(
+            self.grid_best(critic_params, state, jax.lax.stop_gradient(feats))
+        )
+        better = (q_best > q_now).astype(feats.dtype)
+        return jnp.sum(better * (feats[:, 0] - target) ** 2)
 
     def _smooth(self, feats: jax.Array, key: jax.Array) -> jax.Array:
         """TD3's target policy smoothing of the velocity columns of ``feats`` [B, n, f]."""
@@ -304,10 +338,13 @@ class DDPG:
             raw = self.actor.apply(ap, obs)  # [B, n, raw_dim]
 
             def one(s, r, k):
-                return self.q(critic, s, self.codec.features(env, s, r, k)), jnp.mean(r**2)
+                feats = self.codec.features(env, s, r, k)
+                pull = self.grid_pull(critic, s, feats) if self.cfg.grid_points else 0.0
+                return self.q(critic, s, feats), jnp.mean(r**2), pull
 
-            q, reg = jax.vmap(one)(batch.state, raw, jax.random.split(k_pol, B))
-            return (-jnp.sum(w * q) + self.cfg.preact_reg * jnp.sum(w * reg)) / norm
+            q, reg, pull = jax.vmap(one)(batch.state, raw, jax.random.split(k_pol, B))
+            loss = -jnp.sum(w * q) + self.cfg.preact_reg * jnp.sum(w * reg)
+            return (loss + self.cfg.grid_weight * jnp.sum(w * pull)) / norm
 
         period = self.update_period
         if phase is not None and phase != 0:  # a critic-only update of the cycle
