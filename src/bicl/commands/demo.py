@@ -125,7 +125,5 @@ def run(args) -> int:
         speed = "too large" if speed is None else f"{speed:,.0f}"
         table.add_row(name, f"{s['naive']:.2f}", f"{s['random']:.2f}", speed)
     con.print(table)
-    con.print(
-        f"wrote {out}/summary.json, {len(summary)} layout pictures and {NETWORKS_PICTURE}"
-    )
+    con.print(f"wrote {out}/summary.json, {len(summary)} layout pictures and {NETWORKS_PICTURE}")
     return 0

@@ -557,9 +557,7 @@ def load_graph(path: str | os.PathLike, **overrides: Any) -> GraphEnv:
     return _from_text(text, str(path), overrides)
 
 
-def _from_text(
-    text: str, where: str, overrides: dict[str, Any], frozen: bool = False
-) -> GraphEnv:
+def _from_text(text: str, where: str, overrides: dict[str, Any], frozen: bool = False) -> GraphEnv:
     try:
         data = json.loads(text)
     except json.JSONDecodeError as err:
