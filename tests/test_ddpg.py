@@ -335,7 +335,14 @@ def test_actor_loss_adds_the_weighted_grid_pull():
     assert not np.allclose(*actors)
 
 
-@pytest.mark.parametrize("points", [1, -2])
-def test_grid_points_are_checked(points):
-    with pytest.raises(ValueError, match="grid_points"):
-        _learner(grid_points=points)
+@pytest.mark.parametrize(
+    ("cfg", "name"),
+    [
+        ({"grid_points": 1}, "grid_points"),
+        ({"grid_points": -2}, "grid_points"),
+        ({"grid_weight": -1.0}, "grid_weight"),
+    ],
+)
+def test_grid_settings_are_checked(cfg, name):
+    with pytest.raises(ValueError, match=name):
+        _learner(**cfg)

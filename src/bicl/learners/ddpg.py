@@ -183,6 +183,8 @@ class DDPG:
         self.critic_in = env.state_dim + env.n_robots * codec.feature_dim
         if cfg.grid_points == 1 or cfg.grid_points < 0:
             raise ValueError(f"ddpg.grid_points must be 0 (off) or >= 2, got {cfg.grid_points}")
+        if cfg.grid_weight < 0:
+            raise ValueError(f"ddpg.grid_weight must be >= 0, got {cfg.grid_weight}")
         if cfg.grid_points and codec.velocity_dim != 1:
             raise ValueError("ddpg.grid_points needs one velocity column per robot")
 
@@ -339,12 +341,14 @@ class DDPG:
 
             def one(s, r, k):
                 feats = self.codec.features(env, s, r, k)
-                pull = self.grid_pull(critic, s, feats) if self.cfg.grid_points else 0.0
-                return self.q(critic, s, feats), jnp.mean(r**2), pull
+                grid = self.grid_pull(critic, s, feats) if self.cfg.grid_points else jnp.zeros(())
+                return self.q(critic, s, feats), jnp.mean(r**2), grid
 
             q, reg, pull = jax.vmap(one)(batch.state, raw, jax.random.split(k_pol, B))
             loss = -jnp.sum(w * q) + self.cfg.preact_reg * jnp.sum(w * reg)
-            return (loss + self.cfg.grid_weight * jnp.sum(w * pull)) / norm
+            if self.cfg.grid_points:
+                loss = loss + self.cfg.grid_weight * jnp.sum(w * pull)
+            return loss / norm
 
         period = self.update_period
         if phase is not None and phase != 0:  # a critic-only update of the cycle
