@@ -225,3 +225,30 @@ def test_graph_upper_level_cuts_windows_at_exploration_by_default():
     got = algo.buffer.cut(seq.replace(extra=seq.extra.replace(explored=flags)))
     np.testing.assert_array_equal(np.asarray(got), np.asarray(flags))
     assert QMIXBaseline(env, TrainConfig()).buffer.cut is None
+
+
+def test_held_exploration_follows_each_episodes_plan_through_the_loop():
+    """With ``ddpg.hold_prob = 1`` (every block held at episode 0) every move the collection
+    loop takes is its episode's planned velocity at that step: the loop hands ``act`` one key
+    per episode, unchanged along it, and the step index."""
+    from bicl.algos.bicl import BiCLConfig
+    from bicl.learners.ddpg import DDPGConfig, hold_plan
+
+    env = bicl.make("route/N3_M3")
+    cfg = BiCLConfig(ddpg=DDPGConfig(hold_prob=1.0, hold_steps=3))
+    algo = BiCL(env, TrainConfig(n_envs=4, batch_size=32, buffer_size=512, warmup=64), cfg)
+    hp = HParams(c=10.0)
+    loop = algo._loop(hp)
+    assert loop.episodic and not BiCL(env, TrainConfig())._loop(hp).episodic
+    carry = loop.init(algo.init(jax.random.PRNGKey(0), hp), jax.random.PRNGKey(1))
+    keys = carry.episode_key
+    assert len({tuple(k) for k in np.asarray(keys)}) == 4  # one key per episode
+    body = jax.jit(loop.body)
+    for t in range(5):
+        pos = np.asarray(carry.env_state.pos)
+        carry = body(carry)
+        np.testing.assert_array_equal(np.asarray(carry.episode_key), np.asarray(keys))
+        for e in range(4):
+            _, value = hold_plan(keys[e], jnp.asarray(t), env.n_robots, 3, 1.0)
+            want = np.clip(pos[e] + 3.0 * np.asarray(value), 0.0, env.params.length)
+            np.testing.assert_allclose(np.asarray(carry.env_state.pos[e]), want, atol=1e-5)

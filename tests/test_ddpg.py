@@ -15,7 +15,7 @@ from jax.flatten_util import ravel_pytree
 
 import bicl
 from bicl.envs.route import RouteState
-from bicl.learners.ddpg import DDPG, DDPGConfig, VelocityCodec
+from bicl.learners.ddpg import DDPG, DDPGConfig, VelocityCodec, hold_plan
 from bicl.transition import Transition
 
 
@@ -344,5 +344,80 @@ def test_actor_loss_adds_the_weighted_grid_pull():
     ],
 )
 def test_grid_settings_are_checked(cfg, name):
+    with pytest.raises(ValueError, match=name):
+        _learner(**cfg)
+
+
+def test_hold_plan_keeps_one_draw_per_block_of_a_loop():
+    """Blocks of 1..hold_steps steps from a random phase: held and value are constant inside a
+    block (the block boundaries recomputed here by a plain loop), a new block draws anew, and
+    over many episodes the held share and the values are as drawn."""
+    n, hold_steps, steps, prob = 4, 5, 40, 0.3
+    keys = jax.random.split(jax.random.PRNGKey(3), 300)
+    plan = jax.jit(
+        jax.vmap(
+            lambda k: jax.vmap(lambda t: hold_plan(k, t, n, hold_steps, prob))(jnp.arange(steps))
+        )
+    )
+    held, value = (np.asarray(a) for a in plan(keys))  # [episodes, steps, n]
+    lengths = set()
+    for e in range(len(keys)):
+        for i in range(n):
+            # the plain loop: a new block wherever (held, value) changes; blocks must all
+            # have one length L (the first may be cut short by the phase) with L <= hold_steps
+            changes = [t for t in range(1, steps) if value[e, t, i] != value[e, t - 1, i]]
+            bounds = [0] + changes + [steps]
+            sizes = [b - a for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
+            inner = sizes[1:-1]
+            if inner:
+                length = inner[0]
+                assert all(s == length for s in inner) and 1 <= length <= hold_steps
+                assert sizes[0] <= length and sizes[-1] <= length
+                lengths.add(length)
+                for a, b in zip(bounds[:-1], bounds[1:], strict=True):
+                    assert len(set(held[e, a:b, i])) == 1
+    assert lengths == set(range(1, hold_steps + 1))
+    assert held.mean() == pytest.approx(prob, abs=0.02)
+    assert value.min() >= -1.0 and value.max() <= 1.0 and abs(value.mean()) < 0.03
+
+
+def test_explore_holds_the_planned_velocities():
+    """With holding on, a held robot's velocity is the plan's value and the others' are the
+    plain exploratory draw with the same key; the decay follows the noise std."""
+    env, learner = _learner(hold_prob=0.5, hold_steps=3)
+    _, plain = _learner()
+    ds = learner.init(jax.random.PRNGKey(0))
+    s = env.reset(jax.random.PRNGKey(0))
+    k, ek = jax.random.PRNGKey(1), jax.random.PRNGKey(2)
+    episode = jnp.asarray(0, jnp.int32)
+    for t in range(8):
+        (x, _), u = learner.explore(ds, s, k, episode, (ek, jnp.asarray(t)))
+        (x0, _), u0 = plain.explore(ds, s, k, episode)
+        held, value = hold_plan(ek, jnp.asarray(t), env.n_robots, 3, 0.5)
+        want = np.where(np.asarray(held), np.asarray(value), np.asarray(u0[:, 0]))
+        np.testing.assert_allclose(np.asarray(u[:, 0]), want, rtol=1e-6)
+        np.testing.assert_allclose(np.asarray(x), 3.0 * want, rtol=1e-6)
+    # at the end of the noise decay the blocks are held with hold_prob * noise_end / noise_start
+    late = jnp.asarray(10**6, jnp.int32)
+    _, u0 = plain.explore(ds, s, k, late)
+    n_held = 0
+    for t in range(60):
+        held, _ = hold_plan(ek, jnp.asarray(t), env.n_robots, 3, 0.5 * 0.05 / 0.5)
+        _, u = learner.explore(ds, s, k, late, (ek, jnp.asarray(t)))
+        np.testing.assert_array_equal(np.asarray(u[:, 0] != u0[:, 0]), np.asarray(held))
+        n_held += int(held.sum())
+    assert 0 < n_held < 60
+    assert learner.episodic and not plain.episodic
+
+
+@pytest.mark.parametrize(
+    ("cfg", "name"),
+    [
+        ({"hold_prob": -0.1}, "hold_prob"),
+        ({"hold_prob": 1.5}, "hold_prob"),
+        ({"hold_steps": 0}, "hold_steps"),
+    ],
+)
+def test_hold_settings_are_checked(cfg, name):
     with pytest.raises(ValueError, match=name):
         _learner(**cfg)

@@ -88,9 +88,11 @@ class BiCL(Algorithm):
         """A zero transition shaped like what the loop stores (from one ``explore`` call)."""
         env = self.env
         s = env.reset(jax.random.PRNGKey(0))
-        (x, _), extra = self.upper.explore(
-            upper, s, jax.random.PRNGKey(0), jnp.zeros((), jnp.int32)
-        )
+        k, zero = jax.random.PRNGKey(0), jnp.zeros((), jnp.int32)
+        if getattr(self.upper, "episodic", False):
+            (x, _), extra = self.upper.explore(upper, s, k, zero, (k, zero))
+        else:
+            (x, _), extra = self.upper.explore(upper, s, k, zero)
         return template(env, x, jnp.zeros((env.n_robots,), jnp.int32), extra)
 
     def init(self, key: jax.Array, hp: HParams) -> BiCLState:
@@ -122,8 +124,13 @@ class BiCL(Algorithm):
         return solve_guards(self.env, env_state, x, probs, self.c_k(state, hp), method="auto")
 
     def _loop(self, hp: HParams) -> OffPolicyLoop:
-        def act(st, env_state, k):
-            (x, _), extra = self.upper.explore(st.upper, env_state, k, st.episode)
+        episodic = getattr(self.upper, "episodic", False)
+
+        def act(st, env_state, k, context=None):
+            if episodic:
+                (x, _), extra = self.upper.explore(st.upper, env_state, k, st.episode, context)
+            else:
+                (x, _), extra = self.upper.explore(st.upper, env_state, k, st.episode)
             y = self._lower_level(st, hp, env_state, x)
             return x, y, extra
 
@@ -134,7 +141,7 @@ class BiCL(Algorithm):
 
         names = self.upper_losses + ("imitation_loss",)
         config = LoopConfig.of(self.train, self.upper)
-        return OffPolicyLoop(self.env, config, self.buffer, act, learn, names)
+        return OffPolicyLoop(self.env, config, self.buffer, act, learn, names, episodic)
 
     def iteration(self, state: BiCLState, hp: HParams, key: jax.Array, axis_name=None):
         new, metrics = self._loop(hp)(state, key, axis_name)

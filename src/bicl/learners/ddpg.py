@@ -88,6 +88,33 @@ class VelocityCodec:
     def greedy(self, env, state, raw):
         return self.v_max * self._unit(raw)[:, 0], None
 
+    def hold(self, action, feats, held, value):
+        """``explore``'s action and features with the velocity of each robot where ``held``
+        (bool [n]) replaced by ``value`` (unit velocities [n])."""
+        u = jnp.where(held[:, None], value[:, None], feats)
+        return (self.v_max * u[:, 0], action[1]), u
+
+
+def hold_plan(key: jax.Array, t: jax.Array, n: int, hold_steps: int, prob):
+    """Temporally extended exploration for one episode (see ``DDPGConfig.hold_prob``): at step
+    ``t`` of the episode whose key is ``key``, which of the ``n`` robots hold a velocity
+    (bool [n]) and which (unit velocities [n], uniform on [-1, 1]).
+
+    Each robot's episode is cut into blocks of a length drawn per robot from 1..hold_steps,
+    starting at a random phase; a block is held with probability ``prob`` and then keeps one
+    uniform draw for every step in it. Everything derives from ``key`` and ``t``, so the
+    collection loop only carries one key per episode."""
+    k_len, k_off, k_blk = jax.random.split(key, 3)
+    length = jax.random.randint(k_len, (n,), 1, hold_steps + 1)
+    offset = jax.random.randint(k_off, (n,), 0, length)
+    block = (t + offset) // length
+
+    def one(i, b):
+        k_p, k_v = jax.random.split(jax.random.fold_in(jax.random.fold_in(k_blk, i), b))
+        return jax.random.uniform(k_p) < prob, jax.random.uniform(k_v, minval=-1.0, maxval=1.0)
+
+    return jax.vmap(one)(jnp.arange(n), block)
+
 
 @struct.dataclass
 class DDPGConfig:
@@ -141,6 +168,14 @@ class DDPGConfig:
     # climbs the critic's nearest hill; 0 = off
     grid_points: int = struct.field(pytree_node=False, default=0)
     grid_weight: float = struct.field(pytree_node=False, default=1.0)
+    # temporally extended exploration (as epsilon-z-greedy, Dabney et al. 2021): each robot's
+    # episode is cut into blocks of 1..hold_steps steps (length and phase drawn per robot and
+    # episode); a block is held with probability hold_prob (decaying with the noise std, as
+    # uniform_prob) and keeps one uniform velocity throughout. A stop that must last several
+    # steps to pay (guarding while teammates pass) is then tried as one decision; per-step
+    # draws rarely string one together. 0 = off; Bi-CL's velocity upper level only
+    hold_prob: float = struct.field(pytree_node=False, default=0.0)
+    hold_steps: int = struct.field(pytree_node=False, default=4)
 
 
 @struct.dataclass
@@ -187,6 +222,12 @@ class DDPG:
             raise ValueError(f"ddpg.grid_weight must be >= 0, got {cfg.grid_weight}")
         if cfg.grid_points and codec.velocity_dim != 1:
             raise ValueError("ddpg.grid_points needs one velocity column per robot")
+        if not 0.0 <= cfg.hold_prob <= 1.0:
+            raise ValueError(f"ddpg.hold_prob must be in [0, 1], got {cfg.hold_prob}")
+        if cfg.hold_steps < 1:
+            raise ValueError(f"ddpg.hold_steps must be >= 1, got {cfg.hold_steps}")
+        if cfg.hold_prob > 0 and not hasattr(codec, "hold"):
+            raise ValueError("ddpg.hold_prob needs velocity-only actions (Bi-CL's upper level)")
 
     def window_cut(self):
         """None: n-step windows are never cut (Gaussian noise is on every step, so no step is
@@ -220,11 +261,27 @@ class DDPG:
     def raw(self, actor_params, state) -> jax.Array:
         return self.actor.apply(actor_params, self.env.observe(state))
 
-    def explore(self, ds: DDPGState, state, key, episode):
-        """Exploratory action of one env state: ``((x, y or None), features)``."""
+    @property
+    def episodic(self) -> bool:
+        """Whether :meth:`explore` needs the episode's context (``hold_prob > 0``)."""
+        return self.cfg.hold_prob > 0
+
+    def explore(self, ds: DDPGState, state, key, episode, context=None):
+        """Exploratory action of one env state: ``((x, y or None), features)``.
+
+        ``context``: ``(episode key, step)`` of the episode, needed when :attr:`episodic`
+        (the held velocities of :func:`hold_plan`)."""
         noise = self.noise(episode)
         uniform = self.cfg.uniform_prob * noise / max(self.cfg.noise_start, 1e-8)
-        return self.codec.explore(self.env, state, self.raw(ds.actor, state), key, noise, uniform)
+        action, feats = self.codec.explore(
+            self.env, state, self.raw(ds.actor, state), key, noise, uniform
+        )
+        if not self.episodic:
+            return action, feats
+        ep_key, t = context
+        prob = self.cfg.hold_prob * noise / max(self.cfg.noise_start, 1e-8)
+        held, value = hold_plan(ep_key, t, self.env.n_robots, self.cfg.hold_steps, prob)
+        return self.codec.hold(action, feats, held, value)
 
     def greedy(self, ds: DDPGState, state):
         return self.codec.greedy(self.env, state, self.raw(ds.actor, state))

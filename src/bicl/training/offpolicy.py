@@ -65,6 +65,8 @@ class LoopCarry:
     loss_sum: dict  # loss name -> sum over steps that learned
     n_updates: jax.Array  # steps that learned
     key: jax.Array
+    # [n_envs] keys, one per episode, for an ``episodic`` act (None otherwise)
+    episode_key: jax.Array | None = None
 
 
 class OffPolicyLoop:
@@ -81,6 +83,9 @@ class OffPolicyLoop:
             :class:`~bicl.transition.Transition` batch; ``phase`` is ``u mod update_period``
             of the update's index ``u`` (a Python int), or None when updates are not grouped.
         loss_names: keys of ``losses`` (for zero-initialised accumulators).
+        episodic: ``act`` takes a fourth argument, ``(episode key, step)``: one key per
+            episode, fixed through it, and the step's index in the episode (for exploration
+            that spans several steps, e.g. :func:`bicl.learners.ddpg.hold_plan`).
     """
 
     def __init__(
@@ -91,9 +96,11 @@ class OffPolicyLoop:
         act: Callable[[Any, Any, jax.Array], tuple[jax.Array, jax.Array, Any]],
         learn: Callable[[Any, Transition, jax.Array, int | None], tuple[Any, dict]],
         loss_names: tuple[str, ...],
+        episodic: bool = False,
     ):
         self.env, self.config, self.buffer = env, config, buffer
         self.act, self.learn, self.loss_names = act, learn, loss_names
+        self.episodic = episodic
 
     def _zeros(self) -> dict:
         return {name: jnp.zeros(()) for name in self.loss_names}
@@ -112,6 +119,10 @@ class OffPolicyLoop:
             loss_sum=self._zeros(),
             n_updates=jnp.zeros((), jnp.int32),
             key=k_loop,
+            # its own stream, so that the default (non-episodic) keys stay as they were
+            episode_key=(
+                jax.random.split(jax.random.fold_in(key, 1), n_envs) if self.episodic else None
+            ),
         )
 
     def cond(self, carry: LoopCarry) -> jax.Array:
@@ -148,7 +159,12 @@ class OffPolicyLoop:
         st, s = carry.learner, carry.env_state
         k, k_act, k_learn = jax.random.split(carry.key, 3)
         acts = jax.random.split(k_act, cfg.n_envs)
-        x, y, extra = jax.vmap(lambda es, kk: self.act(st, es, kk))(s, acts)
+        if self.episodic:
+            x, y, extra = jax.vmap(lambda es, kk, ek: self.act(st, es, kk, (ek, carry.t)))(
+                s, acts, carry.episode_key
+            )
+        else:
+            x, y, extra = jax.vmap(lambda es, kk: self.act(st, es, kk))(s, acts)
         ms = jax.vmap(lambda es, o, a, g: masked_step(env, es, o, a, g))(s, carry.over, x, y)
         transition = jax.vmap(
             lambda es, a, g, m, e: record(env, es, a, g, m, e, cfg.gamma, cfg.bootstrap_truncation)
@@ -173,6 +189,7 @@ class OffPolicyLoop:
             loss_sum={name: carry.loss_sum[name] + losses[name] for name in self.loss_names},
             n_updates=carry.n_updates + learned,
             key=k,
+            episode_key=carry.episode_key,
         )
 
     def finish(self, carry: LoopCarry) -> tuple[Any, dict]:
