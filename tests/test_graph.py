@@ -32,7 +32,7 @@ from bicl.envs.graph import (
     make_graph,
     save_graph,
 )
-from bicl.envs.protocol import step
+from bicl.envs.protocol import shaping, step
 from bicl.errors import InvalidParamError, UnknownEnvError
 
 SETTINGS = settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -64,7 +64,7 @@ def probe():
             obs=env.observe(state),
             neighbours=env.neighbours(state),
             state_vec=env.state_vector(state),
-            shaping=env.shaping(state, out.next_state, 0.9),
+            shaping=shaping(env, state, out.next_state, out.terminated, 0.9),
             naive=env.naive_moves(state, 0),
         )
 
@@ -130,8 +130,8 @@ def _walk(probe, name: str, seed: int, greedy: float) -> bool:
             t / ref.max_steps
         ]
         np.testing.assert_allclose(np.asarray(got["state_vec"]), want_sv, rtol=1e-6)
-        shaping = 0.9 * ref.potential(new) - ref.potential(nodes)
-        assert float(got["shaping"]) == pytest.approx(shaping, rel=1e-5, abs=1e-5)
+        want_shaping = 0.9 * ref.potential(new) - ref.potential(nodes)
+        assert float(got["shaping"]) == pytest.approx(want_shaping, rel=1e-5, abs=1e-5)
         # naive move: a neighbour on a cheapest path to the goal (or stay once there)
         for s, nxt in zip(nodes, np.asarray(got["naive"]).tolist(), strict=True):
             if s == ref.goal:

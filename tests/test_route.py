@@ -413,3 +413,54 @@ def test_bad_names_and_overrides_raise_clear_errors(name, overrides, err):
     assert isinstance(info.value, ValueError) and isinstance(info.value, BiclError)
     msg = str(info.value)
     assert msg and "\n" not in msg
+
+
+# ---------------------------------------------------------------------------------------------
+# shaping: the training reward's potential term telescopes, with phi = 0 at the goal
+
+
+@jax.jit
+def _recorded(env, s, over, x, y):
+    from bicl.transition import masked_step, record
+
+    ms = masked_step(env, s, over, x, y)
+    tr = record(env, s, x, y, ms, None, 0.995)
+    return ms, tr
+
+
+@SETTINGS
+@given(
+    seed=st.integers(0, 2**16),
+    coef=st.floats(0.1, 2.0),
+    slow=st.lists(st.floats(0.0, 2.0), min_size=12, max_size=12),
+    horizon=st.sampled_from([12, 60]),
+)
+def test_shaped_discounted_return_is_unshaped_minus_start_potential(seed, coef, slow, horizon):
+    """Σ γ^t (shaped − unshaped) = γ^T φ(s_T) − φ(s_0) with φ(s) = −coef Σ (L − s^i), which
+    is 0 at the goal: an episode that ends there gains −φ(s_0) whenever it arrives. Each step
+    is the progress term coef Σ (γ s' − s) plus the constant coef (1 − γ) n L."""
+    gamma, n, length = 0.995, 3, 30.0
+    env = make_route(n_robots=n, shaping_coef=coef, start_spread=2.0, max_steps=horizon)
+    s = env.reset(jax.random.PRNGKey(seed))
+    phi0 = -coef * float(np.sum(length - np.asarray(s.pos, np.float64)))
+    rng = np.random.default_rng(seed)
+    over, diff, t = jnp.zeros((), bool), 0.0, 0
+    while not bool(over):
+        v = slow[t] if t < len(slow) else 3.0
+        x = jnp.asarray(rng.uniform(0.0, v, n), jnp.float32)
+        ms, tr = _recorded(env, s, over, x, jnp.zeros(n, jnp.int32))
+        shaped = float(tr.reward) / env.reward_scale
+        pos, nxt = np.asarray(s.pos, np.float64), np.asarray(ms.out.next_state.pos, np.float64)
+        want = coef * (gamma * nxt.sum() - pos.sum()) + coef * (1 - gamma) * n * length
+        if bool(ms.out.terminated):  # the goal's potential is 0 either way
+            assert np.all(nxt == length)
+        assert shaped - float(ms.out.reward) == pytest.approx(want, rel=1e-4, abs=1e-3)
+        diff += gamma**t * (shaped - float(ms.out.reward))
+        s, over, t = ms.next_state, ms.over, t + 1
+    togo = float(np.sum(length - np.asarray(s.pos, np.float64)))
+    end = 0.0 if bool(ms.out.terminated) else -(gamma**t) * coef * togo
+    assert diff == pytest.approx(end - phi0, rel=1e-4, abs=1e-3)
+    if horizon == 60:  # 12 steps below 2 from below 2 cannot reach 30; the rest below 3 do
+        assert bool(ms.out.terminated)
+    else:
+        assert not bool(ms.out.terminated) and togo > 0.0

@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from bicl.envs.protocol import Environment, Step, episode_over, step
+from bicl.envs.protocol import Environment, Step, episode_over, shaping, step
 
 
 @struct.dataclass
@@ -84,7 +84,7 @@ def record(
     stored as terminal unless ``bootstrap_truncation``."""
     out = ms.out
     ended = out.terminated | out.truncated
-    shaped = out.reward + env.shaping(state, out.next_state, gamma)
+    shaped = out.reward + shaping(env, state, out.next_state, out.terminated, gamma)
     return Transition(
         state=state,
         x=x,

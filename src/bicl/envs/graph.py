@@ -247,9 +247,6 @@ class GraphEnv(Environment):
         d = self.params.dist_to_goal[state.node]
         return -self.params.shaping_coef * jnp.sum(jnp.where(jnp.isfinite(d), d, 0.0))
 
-    def shaping(self, state: GraphState, next_state: GraphState, gamma: float) -> jax.Array:
-        return gamma * self.potential(next_state) - self.potential(state)
-
     # ---- optional capabilities ----------
     def exact_space(self) -> ExactSpace:
         """Every node, with every move of ``move_mask`` (the task's whole action set)."""

@@ -228,8 +228,12 @@ class Environment(struct.PyTreeNode, abc.ABC):
         default): no reference, so no env benchmark."""
         return None
 
-    def shaping(self, state: Any, next_state: Any, gamma: float) -> jax.Array:
-        """Potential-based shaping ``F = gamma * phi(s') - phi(s)``; training signal only."""
+    def potential(self, state: Any) -> jax.Array:
+        """Shaping potential ``phi(s)`` of a non-terminal state (default 0: no shaping); the
+        training signal only, through :func:`shaping`. Make it 0 at the goal (e.g. minus the
+        distance to go): a potential that only the terminal convention of :func:`shaping`
+        zeroes gives the arrival step a large negative reward, which left early Bi-CL runs on
+        the route stuck (`docs/quality.md`)."""
         return jnp.zeros((), jnp.float32)
 
 
@@ -242,6 +246,17 @@ class Step:
     utility: jax.Array  # U(s, x, y) alone
     terminated: jax.Array  # all robots arrived at next_state
     truncated: jax.Array  # horizon reached at next_state without termination
+
+
+def shaping(
+    env: Environment, state: Any, next_state: Any, terminated: jax.Array, gamma: float
+) -> jax.Array:
+    """Potential-based shaping ``F = gamma * phi(s') - phi(s)``, with ``phi = 0`` at a
+    terminal ``s'`` (Ng et al. 1999): the shaped discounted return of every episode that ends
+    at the goal is then the unshaped one minus ``phi(s_0)``, whatever step it ends on, so
+    shaping cannot change which policy is best (`docs/environments.md`)."""
+    nxt = jnp.where(terminated, 0.0, env.potential(next_state))
+    return gamma * nxt - env.potential(state)
 
 
 def step(env: Environment, state: Any, x: jax.Array, y: jax.Array) -> Step:

@@ -204,8 +204,11 @@ class RouteEnv(Environment):
         speed = self.params.v_max * (option + 1) / NAIVE_SPEED_LEVELS
         return jnp.full((self.n_robots,), speed, jnp.float32)
 
-    def shaping(self, state: RouteState, next_state: RouteState, gamma: float) -> jax.Array:
-        return self.params.shaping_coef * jnp.sum(gamma * next_state.pos - state.pos)
+    def potential(self, state: RouteState) -> jax.Array:
+        """``phi(s) = -shaping_coef * sum_i (L - s^i)``: minus the distance still to go, 0 at
+        the goal (as the graph task's), so ``F = shaping_coef * sum_i (gamma s'^i - s^i)`` plus
+        the constant ``shaping_coef (1 - gamma) n L`` (`docs/environments.md`)."""
+        return -self.params.shaping_coef * jnp.sum(self.params.length - state.pos)
 
     def exact_space(self) -> ExactSpace:
         """Integer velocities ``0..floor(v_max)`` from the all-at-0 start: positions stay on
