@@ -252,3 +252,51 @@ def test_held_exploration_follows_each_episodes_plan_through_the_loop():
             _, value = hold_plan(keys[e], jnp.asarray(t), env.n_robots, 3, 1.0)
             want = np.clip(pos[e] + 3.0 * np.asarray(value), 0.0, env.params.length)
             np.testing.assert_allclose(np.asarray(carry.env_state.pos[e]), want, atol=1e-5)
+
+
+def test_route_qmix_upper_level_moves_on_integer_speeds():
+    """``upper = "qmix"`` on the route: QMIX over 7 velocity levels, the integer speeds -3..3;
+    at episode 0 (epsilon 1) every level is drawn about equally often, and the loop's moves
+    keep the all-at-0 start on the integer lattice."""
+    from bicl.algos.bicl import BiCLConfig
+    from bicl.learners.qmix import QMIX
+
+    env = bicl.make("route/N3_M3")
+    tc = TrainConfig(n_envs=4, batch_size=32, buffer_size=512, warmup=64)
+    algo = BiCL(env, tc, BiCLConfig(upper="qmix"))
+    assert isinstance(algo.upper, QMIX) and algo.upper_losses == ("td_loss",)
+    codec = algo.upper.codec
+    np.testing.assert_array_equal(
+        np.asarray(codec.decode(env, None, jnp.arange(7))[0]), np.arange(-3.0, 4.0)
+    )
+    s = env.reset(jax.random.PRNGKey(0))
+    assert bool(jnp.all(codec.mask(env, s))) and codec.mask(env, s).shape == (3, 7)
+    us = algo.upper.init(jax.random.PRNGKey(0))
+    keys = jax.random.split(jax.random.PRNGKey(1), 2000)
+    (x, y), _ = jax.vmap(lambda k: algo.upper.explore(us, s, k, jnp.zeros((), jnp.int32)))(keys)
+    assert y is None
+    counts = np.array([(np.asarray(x) == v).sum() for v in range(-3, 4)])
+    assert counts.sum() == x.size and np.all(np.abs(counts / x.size - 1 / 7) < 0.02), counts
+    hp = HParams(c=10.0)
+    loop = algo._loop(hp)
+    carry = loop.init(algo.init(jax.random.PRNGKey(0), hp), jax.random.PRNGKey(2))
+    body = jax.jit(loop.body)
+    for _ in range(6):
+        carry = body(carry)
+        pos = np.asarray(carry.env_state.pos)
+        np.testing.assert_array_equal(pos, np.round(pos))
+
+
+@pytest.mark.parametrize(
+    ("name", "upper", "levels", "message"),
+    [
+        ("route/N3_M3", "foo", 7, "upper must be auto, actor_critic or qmix"),
+        ("graph/dense_3_5/0", "actor_critic", 7, "needs continuous moves"),
+        ("route/N3_M3", "qmix", 1, "velocity levels must be >= 2"),
+    ],
+)
+def test_bad_upper_level_settings_raise(name, upper, levels, message):
+    from bicl.algos.bicl import BiCLConfig
+
+    with pytest.raises(ValueError, match=message):
+        BiCL(bicl.make(name), TrainConfig(), BiCLConfig(upper=upper, velocity_levels=levels))

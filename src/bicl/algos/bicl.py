@@ -47,6 +47,11 @@ class BiCLConfig:
     ddpg: DDPGConfig = DDPGConfig(updates_per_step=16)
     qmix: QMIXConfig = QMIXConfig(cut_at_exploration=True)
     imitation: ImitationConfig = ImitationConfig()
+    # the upper level's learner: "auto" = by move space (continuous -> actor-critic, discrete
+    # -> QMIX); "qmix" on a continuous-move task learns over velocity_levels evenly spaced
+    # velocities (the route: 7 = the integer speeds -3..3)
+    upper: str = struct.field(pytree_node=False, default="auto")
+    velocity_levels: int = struct.field(pytree_node=False, default=7)
 
 
 @struct.dataclass
@@ -66,7 +71,13 @@ class BiCL(Algorithm):
 
     def __init__(self, env: Environment, train: TrainConfig, cfg: BiCLConfig | None = None):
         super().__init__(env, train, cfg)
-        if isinstance(env.move_space, ContinuousMoves):
+        continuous = isinstance(env.move_space, ContinuousMoves)
+        kind = self.cfg.upper
+        if kind not in ("auto", "actor_critic", "qmix"):
+            raise ValueError(f"upper must be auto, actor_critic or qmix, got {kind!r}")
+        if kind == "actor_critic" and not continuous:
+            raise ValueError("upper=actor_critic needs continuous moves; this task's are discrete")
+        if continuous and kind != "qmix":
             self.upper = DDPG(
                 env,
                 VelocityCodec(env, self.cfg.ddpg.velocity_margin),
@@ -76,9 +87,8 @@ class BiCL(Algorithm):
             )
             self.upper_losses = ("critic_loss", "actor_loss")
         else:
-            self.upper = QMIX(
-                env, MoveCodec(env), self.cfg.qmix, train.gamma, train.bootstrap_truncation
-            )
+            codec = MoveCodec(env, self.cfg.velocity_levels)
+            self.upper = QMIX(env, codec, self.cfg.qmix, train.gamma, train.bootstrap_truncation)
             self.upper_losses = ("td_loss",)
         self.eta = Imitation(env, self.cfg.imitation)
         self.buffer = replay_for(train, self.upper.cfg.n_step, self.upper.window_cut())

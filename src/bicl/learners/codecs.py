@@ -21,10 +21,10 @@ from __future__ import annotations
 import distrax
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from bicl.envs.protocol import ContinuousMoves, Environment
 from bicl.learners.ddpg import VelocityCodec
+from bicl.learners.qmix import velocity_levels
 from bicl.networks import masked_logits
 
 
@@ -112,11 +112,7 @@ class ProductCodec:
         space = env.move_space
         self.continuous = isinstance(space, ContinuousMoves)
         if self.continuous:
-            if levels < 2:
-                raise ValueError(f"velocity levels must be >= 2, got {levels}")
-            # float64 grid, then float32: jnp.linspace in float32 misses e.g. -1 by one ulp
-            grid = np.linspace(float(space.low), float(space.high), levels)
-            self.moves = jnp.asarray(grid, jnp.float32)
+            self.moves = velocity_levels(space, levels)
         else:
             self.moves = jnp.arange(space.n, dtype=jnp.int32)
         self.n_moves = int(self.moves.shape[0])

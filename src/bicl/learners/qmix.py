@@ -14,6 +14,7 @@ from typing import Any, Protocol
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 from flax import struct
 
@@ -44,19 +45,36 @@ class QMIXCodec(Protocol):
         """Env action ``(x, y or None)`` of option indices ``a`` int[n]."""
 
 
-class MoveCodec:
-    """Actions = the task's discrete moves (masked by ``move_mask``)."""
+def velocity_levels(space: ContinuousMoves, levels: int) -> jax.Array:
+    """float32[levels]: velocities evenly spaced over ``[low, high]`` (with ``v_max = 3`` and 7
+    levels, the integer speeds -3..3 that the exact optimum of :mod:`bicl.optimum` uses)."""
+    if levels < 2:
+        raise ValueError(f"velocity levels must be >= 2, got {levels}")
+    # float64 grid, then float32: jnp.linspace in float32 misses e.g. -1 by one ulp
+    return jnp.asarray(np.linspace(float(space.low), float(space.high), levels), jnp.float32)
 
-    def __init__(self, env: Environment):
-        if not isinstance(env.move_space, DiscreteMoves):
-            raise TypeError("MoveCodec needs a task with discrete moves")
-        self.n_options = env.move_space.n
+
+class MoveCodec:
+    """Actions = the task's moves only: its discrete moves (masked by ``move_mask``), or for a
+    continuous-move task ``levels`` velocities of :func:`velocity_levels`, all valid."""
+
+    def __init__(self, env: Environment, levels: int = 7):
+        self.continuous = isinstance(env.move_space, ContinuousMoves)
+        if self.continuous:
+            self.moves = velocity_levels(env.move_space, levels)
+            self.n_options = int(self.moves.shape[0])
+        elif isinstance(env.move_space, DiscreteMoves):
+            self.n_options = env.move_space.n
+        else:
+            raise TypeError(f"MoveCodec cannot encode {env.move_space!r}")
 
     def mask(self, env, state):
+        if self.continuous:
+            return jnp.ones((env.n_robots, self.n_options), bool)
         return env.move_mask(state)
 
     def decode(self, env, state, a):
-        return a, None
+        return (self.moves[a] if self.continuous else a), None
 
 
 @struct.dataclass
