@@ -464,3 +464,17 @@ def test_shaped_discounted_return_is_unshaped_minus_start_potential(seed, coef, 
         assert bool(ms.out.terminated)
     else:
         assert not bool(ms.out.terminated) and togo > 0.0
+
+
+def test_shaping_counts_the_potential_as_zero_at_a_terminal_state():
+    """``bicl.envs.protocol.shaping``: ``gamma phi(s') - phi(s)``, with ``phi(s') = 0`` when the
+    step terminates, whatever ``s'`` is (the convention any task's potential gets)."""
+    from bicl.envs.protocol import shaping
+
+    env = make_route(n_robots=2, shaping_coef=0.5, zones=[])
+    s, s2 = _state([10.0, 4.0]), _state([12.0, 7.0])
+    phi = lambda pos: -0.5 * sum(30.0 - p for p in pos)  # noqa: E731
+    live = float(shaping(env, s, s2, jnp.asarray(False), 0.9))
+    assert live == pytest.approx(0.9 * phi([12.0, 7.0]) - phi([10.0, 4.0]), rel=1e-6)
+    ended = float(shaping(env, s, s2, jnp.asarray(True), 0.9))
+    assert ended == pytest.approx(-phi([10.0, 4.0]), rel=1e-6)
