@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 import bicl
+from bicl.envs.protocol import shaping as protocol_shaping
 
 _PATH = pathlib.Path(__file__).resolve().parents[1] / "examples" / "shield_corridor.py"
 
@@ -75,3 +76,28 @@ def test_bicl_iteration_runs(corridor):
     st, metrics = jax.jit(lambda s: algo.iteration(s, HParams(c=1.0), jax.random.PRNGKey(1)))(st)
     assert int(st.episode) == 2
     assert np.isfinite(float(metrics["imitation_loss"]))
+
+
+def test_task_with_old_shaping_method_is_refused(corridor):
+    """A task written for the old protocol (a ``shaping`` method) fails at class definition
+    instead of training unshaped; one giving ``potential`` is accepted and its potential used."""
+    base = corridor.ShieldCorridor
+    with pytest.raises(TypeError, match="potential"):
+
+        class OldTask(base):
+            def shaping(self, state, next_state, gamma):
+                return 0.0
+
+    class NewTask(base):
+        def potential(self, state):
+            return -jnp.sum(self.goal - state.cell).astype(jnp.float32)
+
+    ref = corridor.make_corridor(n=3)
+    env = NewTask(hazard=ref.hazard, n=3, horizon=30)
+    s = env.reset(jax.random.PRNGKey(0))
+    s2 = env.transition(s, jnp.ones(3, jnp.int32))
+    gamma = 0.5
+    f = protocol_shaping(env, s, s2, jnp.asarray(False), gamma)
+    phi = lambda st: -float(np.sum(ref.goal - np.asarray(st.cell)))  # noqa: E731
+    np.testing.assert_allclose(float(f), gamma * phi(s2) - phi(s), rtol=1e-6)
+    assert float(f) != 0.0

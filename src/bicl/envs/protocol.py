@@ -66,6 +66,17 @@ class ExactSpace:
 class Environment(struct.PyTreeNode, abc.ABC):
     """Abstract base class of every bicl task. Subclasses add a ``params`` field."""
 
+    def __init_subclass__(cls, **kwargs):
+        # tasks once gave a ``shaping(state, next_state, gamma)`` method; nothing calls it now,
+        # so such a task would train unshaped without a word
+        if "shaping" in cls.__dict__:
+            raise TypeError(
+                f"{cls.__name__} defines shaping(); tasks now give potential(state) and the "
+                "shared bicl.envs.protocol.shaping builds F = gamma phi(s') - phi(s) "
+                "(docs/protocol.md)"
+            )
+        super().__init_subclass__(**kwargs)
+
     # ---- static description ----------
     @property
     @abc.abstractmethod
