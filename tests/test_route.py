@@ -315,6 +315,64 @@ def test_observation_zeroes_unobserved_robots(pos):
                 assert obs[i, 2 + j] == 0.0  # zeroed
 
 
+N4Z = bicl.make("route/N4_M4", zone_features=True)
+
+
+@SETTINGS
+@given(positions(N4Z, 4), st.integers(0, 59))
+def test_zone_features_by_plain_loop(pos, t):
+    """With ``zone_features`` each robot's observation ends with its own zone features and the
+    global state holds every robot's before the clock; the rest is the plain observation."""
+    env, plain = N4Z, N4
+    s = _state(pos, t)
+    obs, state = np.asarray(env.observe(s)), np.asarray(env.state_vector(s))
+    n, m = env.n_robots, env.n_zones
+    assert obs.shape == (n, env.obs_dim) == (n, plain.obs_dim + 2 * m)
+    assert state.shape == (env.state_dim,) == (plain.state_dim + 2 * n * m,)
+    np.testing.assert_array_equal(obs[:, : plain.obs_dim], np.asarray(plain.observe(s)))
+    base = np.asarray(plain.state_vector(s))
+    np.testing.assert_array_equal(state[: 2 * n], base[: 2 * n])
+    assert state[env.time_feature] == base[plain.time_feature] == np.float32(t / 60)
+    zones, length = np.asarray(env.params.zones, np.float64), float(env.params.length)
+    for i in range(n):
+        p = float(np.float32(pos[i]))
+        for j, (a, d, b, _peak) in enumerate(zones):
+            inside = a <= p <= b and p < length
+            if not inside:
+                risk = 0.0
+            elif p <= d:
+                risk = (p - a) / (d - a)
+            else:
+                risk = (b - p) / (b - d)
+            for row in (
+                obs[i, plain.obs_dim :],
+                state[2 * n + 2 * m * i : 2 * n + 2 * m * (i + 1)],
+            ):
+                assert row[j] == float(inside)
+                np.testing.assert_allclose(row[m + j], risk, atol=1e-5)
+
+
+def test_zone_features_reach_the_networks():
+    """The wider inputs are what the actors and the critic are built on, and a Bi-CL chunk
+    trains on them to finite returns."""
+    from bicl.algos.base import HParams, TrainConfig
+    from bicl.algos.bicl import BiCL
+    from bicl.training.trainer import init_runs, make_chunk, stack_hparams
+
+    env = bicl.make("route/N3_M3", zone_features=True)
+    assert env.obs_dim == bicl.make("route/N3_M3").obs_dim + 2 * 3
+    algo = BiCL(env, TrainConfig(n_envs=2, eval_every=4, warmup=16))
+    hps = stack_hparams([HParams(c=1.0)])
+    runs = init_runs(algo, jax.random.split(jax.random.PRNGKey(0), 1), hps)
+    runs, m = make_chunk(algo, 2)(runs, hps)
+    assert np.isfinite(np.asarray(m["t_reward"])).all()
+    widths = {
+        leaf.shape[-2] for leaf in jax.tree.leaves(algo.parameters(runs.algo)) if leaf.ndim >= 2
+    }
+    assert env.obs_dim in widths  # actors (and imitation policies) read the observation
+    assert env.state_dim + env.n_robots in widths  # the critic: state and every velocity
+
+
 def test_fixed_comm_graph():
     g = [[0, 1, 0], [1, 0, 0], [0, 0, 0]]
     env = make_route(n_robots=3, comm_graph=g)
@@ -403,6 +461,8 @@ BAD = [
     ("route/N4_M4", {"max_steps": 0}, InvalidParamError),
     ("route/N4_M4", {"length": -5}, InvalidParamError),
     ("route/N4_M4", {"comm_graph": [[0, 1]]}, InvalidParamError),
+    ("route/N4_M4", {"zone_features": 1}, InvalidParamError),
+    ("route/N4_M4", {"zone_features": "yes"}, InvalidParamError),
 ]
 
 

@@ -147,6 +147,13 @@ def integer(
     return out
 
 
+def flag(name: str, value: Any, *, error: ErrorType = InvalidParamError) -> bool:
+    """``value`` as a bool: ``true``/``false`` only (not 0/1, not a string)."""
+    if isinstance(value, bool | np.bool_):
+        return bool(value)
+    raise error(f"{name} must be true or false, got {_show(value)}")
+
+
 # --------------------------------------------------------------------------------------------
 # tables
 

@@ -24,7 +24,7 @@ import numpy as np
 from flax import struct
 
 from bicl.envs.observation import comm_network, paper_neighbours, with_observation
-from bicl.envs.params import INT32_MAX, integer, matrix, number
+from bicl.envs.params import INT32_MAX, flag, integer, matrix, number
 from bicl.envs.protocol import ContinuousMoves, Environment, ExactSpace
 from bicl.errors import InvalidParamError
 
@@ -37,6 +37,7 @@ class RouteParams:
     max_steps: int = struct.field(pytree_node=False)
     guard_bound: int = struct.field(pytree_node=False)  # 1 + deepest zone overlap
     reward_scale: float = struct.field(pytree_node=False)
+    zone_features: bool = struct.field(pytree_node=False)
     length: float
     v_max: float
     beta: float
@@ -111,11 +112,12 @@ class RouteEnv(Environment):
 
     @property
     def obs_dim(self) -> int:
-        return 2 + 2 * self.n_robots
+        return 2 + 2 * self.n_robots + (2 * self.n_zones if self.params.zone_features else 0)
 
     @property
     def state_dim(self) -> int:
-        return 2 * self.n_robots + 1
+        zones = 2 * self.n_robots * self.n_zones if self.params.zone_features else 0
+        return 2 * self.n_robots + zones + 1
 
     @property
     def time_feature(self) -> int:
@@ -177,23 +179,37 @@ class RouteEnv(Environment):
             adj = jnp.abs(state.pos[:, None] - state.pos[None, :]) <= p.sensing_radius
         return adj & ~jnp.eye(self.n_robots, dtype=bool)
 
+    def zone_view(self, state: RouteState) -> jax.Array:
+        """float[n, 2m]: each robot's zone features, ``[inside_j..., risk_j / peak_j...]``
+        (0 for an arrived robot). With ``zone_features`` they are in the observations and the
+        global state: the kinks of the risk and the guard's feasibility at the zones' ends
+        are then inputs rather than something the networks must carve out of positions."""
+        p = self.params
+        active = (~self.arrived(state))[:, None]
+        inside = self.guard_mask(state, jnp.zeros(self.n_robots))[:, 1:] & active
+        peak = jnp.where(p.zones[:, 3] > 0, p.zones[:, 3], 1.0)
+        risk = zone_risk(state.pos, p.zones) / peak * active
+        return jnp.concatenate([inside.astype(jnp.float32), risk], axis=1)
+
     def observe(self, state: RouteState) -> jax.Array:
         p = self.params
         nb = self.neighbours(state)
         rel = state.pos / p.length
         own = jnp.stack([rel, self.arrived(state).astype(jnp.float32)], axis=1)
         seen = jnp.where(nb, rel[None, :], 0.0)
-        return jnp.concatenate([own, seen, nb.astype(jnp.float32)], axis=1)
+        parts = [own, seen, nb.astype(jnp.float32)]
+        if p.zone_features:
+            parts.append(self.zone_view(state))  # the robot's own; the zones are on its map
+        return jnp.concatenate(parts, axis=1)
 
     def state_vector(self, state: RouteState) -> jax.Array:
         p = self.params
-        return jnp.concatenate(
-            [
-                state.pos / p.length,
-                self.arrived(state).astype(jnp.float32),
-                (state.t / p.max_steps)[None].astype(jnp.float32),
-            ]
-        )
+        parts = [state.pos / p.length, self.arrived(state).astype(jnp.float32)]
+        if p.zone_features:
+            parts.append(self.zone_view(state).reshape(-1))
+        # the clock stays last: time_feature is state_dim - 1
+        parts.append((state.t / p.max_steps)[None].astype(jnp.float32))
+        return jnp.concatenate(parts)
 
     @property
     def n_naive_options(self) -> int:
@@ -275,6 +291,7 @@ ROUTE_DEFAULTS: dict[str, Any] = dict(
     comm_neighbours=None,
     max_steps=60,
     reward_scale=1.0 / 20.0,
+    zone_features=False,
 )
 
 
@@ -323,6 +340,7 @@ def make_route(**overrides: Any) -> RouteEnv:
         max_steps=max_steps,
         guard_bound=1 + overlap_depth(zones, length),
         reward_scale=number("reward_scale", cfg["reward_scale"], low=0.0, low_inclusive=False),
+        zone_features=flag("zone_features", cfg["zone_features"]),
         length=length,
         v_max=v_max,
         beta=beta,
