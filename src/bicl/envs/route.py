@@ -256,7 +256,7 @@ class RouteEnv(Environment):
 
     def dynamics_only(self) -> RouteEnv:
         """Observation parameters cleared: the instance's key for its exact optimum."""
-        params = self.params.replace(sensing_radius=math.inf, comm_graph=None)
+        params = self.params.replace(sensing_radius=math.inf, comm_graph=None, zone_features=False)
         return self.replace(params=params)
 
     def plot_execution(self, rollout, path, title: str) -> str:
