@@ -25,9 +25,12 @@ from bicl.errors import BiclError
 from bicl.solvers.lower_level import solve_guards
 
 
-@pytest.mark.parametrize("name", ["route/N4_M4", "route/N5_M4*"])
-def test_numpy_reference_env_matches_protocol_env(name):
-    env = bicl.make(name, start_spread=2.0)
+@pytest.mark.parametrize(
+    "name,extra",
+    [("route/N4_M4", {}), ("route/N5_M4*", {}), ("route/N4_M4", {"zone_features": True})],
+)
+def test_numpy_reference_env_matches_protocol_env(name, extra):
+    env = bicl.make(name, start_spread=2.0, **extra)
     ref = NumpyRouteEnv(env, seed=0)
     ref.reset()
     state = env.reset(jax.random.PRNGKey(0)).replace(pos=jnp.asarray(ref.pos, jnp.float32))

@@ -56,9 +56,9 @@ class NumpyRouteEnv(gym.Env):
         self.max_steps = p.max_steps
         self.zones = [tuple(float(v) for v in z) for z in np.asarray(p.zones)]
         m = len(self.zones)
-        self.observation_space = gym.spaces.Box(
-            -np.inf, np.inf, (self.n, 2 + 2 * self.n), np.float32
-        )
+        self.zone_features = bool(p.zone_features)
+        width = 2 + 2 * self.n + (2 * m if self.zone_features else 0)
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (self.n, width), np.float32)
         self.action_space = gym.spaces.Tuple(
             (
                 gym.spaces.Box(-self.v_max, self.v_max, (self.n,)),
@@ -103,7 +103,16 @@ class NumpyRouteEnv(gym.Env):
                     sees = i != j and abs(self.pos[i] - self.pos[j]) <= self.radius
                 seen.append(self.pos[j] / self.length if sees else 0.0)
                 mask.append(1.0 if sees else 0.0)
-            obs.append(row + seen + mask)
+            zones = []
+            if self.zone_features:  # inside flags, then risk / peak; 0 once arrived
+                on = self.pos[i] < self.length
+                inside = [1.0 if on and a <= self.pos[i] <= b else 0.0 for a, _, b, _ in self.zones]
+                risk = [
+                    self.risk(self.pos[i], z) / (z[3] if z[3] > 0 else 1.0) if on else 0.0
+                    for z in self.zones
+                ]
+                zones = inside + risk
+            obs.append(row + seen + mask + zones)
         return np.asarray(obs, np.float32)  # what the Box observation space holds
 
     def step(self, action):
