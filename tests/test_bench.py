@@ -27,7 +27,7 @@ from bicl.solvers.lower_level import solve_guards
 
 @pytest.mark.parametrize(
     "name,extra",
-    [("route/N4_M4", {}), ("route/N5_M4*", {}), ("route/N4_M4", {"zone_features": True})],
+    [("route/N4_M4", {}), ("route/N5_M4*", {}), ("route/N4_M4", {"zone_features": False})],
 )
 def test_numpy_reference_env_matches_protocol_env(name, extra):
     env = bicl.make(name, start_spread=2.0, **extra)

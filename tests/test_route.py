@@ -315,7 +315,8 @@ def test_observation_zeroes_unobserved_robots(pos):
                 assert obs[i, 2 + j] == 0.0  # zeroed
 
 
-N4Z = bicl.make("route/N4_M4", zone_features=True)
+N4Z = bicl.make("route/N4_M4")  # zone features on: the default
+N4_PLAIN = bicl.make("route/N4_M4", zone_features=False)
 
 
 @SETTINGS
@@ -323,7 +324,7 @@ N4Z = bicl.make("route/N4_M4", zone_features=True)
 def test_zone_features_by_plain_loop(pos, t):
     """With ``zone_features`` each robot's observation ends with its own zone features and the
     global state holds every robot's before the clock; the rest is the plain observation."""
-    env, plain = N4Z, N4
+    env, plain = N4Z, N4_PLAIN
     s = _state(pos, t)
     obs, state = np.asarray(env.observe(s)), np.asarray(env.state_vector(s))
     n, m = env.n_robots, env.n_zones
@@ -359,8 +360,8 @@ def test_zone_features_reach_the_networks():
     from bicl.algos.bicl import BiCL
     from bicl.training.trainer import init_runs, make_chunk, stack_hparams
 
-    env = bicl.make("route/N3_M3", zone_features=True)
-    assert env.obs_dim == bicl.make("route/N3_M3").obs_dim + 2 * 3
+    env = bicl.make("route/N3_M3")
+    assert env.obs_dim == bicl.make("route/N3_M3", zone_features=False).obs_dim + 2 * 3
     algo = BiCL(env, TrainConfig(n_envs=2, eval_every=4, warmup=16))
     hps = stack_hparams([HParams(c=1.0)])
     runs = init_runs(algo, jax.random.split(jax.random.PRNGKey(0), 1), hps)

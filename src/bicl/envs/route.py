@@ -291,7 +291,7 @@ ROUTE_DEFAULTS: dict[str, Any] = dict(
     comm_neighbours=None,
     max_steps=60,
     reward_scale=1.0 / 20.0,
-    zone_features=False,
+    zone_features=True,
 )
 
 
