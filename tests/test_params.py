@@ -228,9 +228,21 @@ ROUTE_BAD_PY = {
     "comm_graph": comm_graph_py(3),
     "comm_neighbours": integer_py(low=0, high=2, none=False),  # None = no ring network
     "reward_scale": number_py(below=0.0),
+    # a switch: true or false only, not 0/1 or "true"
+    "zone_features": st.one_of(
+        st.integers(), finite, nan, non_inf_text, small_dict, st.none(), st.lists(st.booleans())
+    ),
 }
 ROUTE_BAD = {
-    **{k: number_np(v) for k, v in ROUTE_BAD_PY.items() if k not in ("zones", "comm_graph")},
+    **{
+        k: number_np(v)
+        for k, v in ROUTE_BAD_PY.items()
+        if k not in ("zones", "comm_graph", "zone_features")
+    },
+    "zone_features": st.one_of(
+        ROUTE_BAD_PY["zone_features"],
+        st.sampled_from([np.array(False), np.array([True]), np.float32(1.0), 1 + 2j, b"1"]),
+    ),
     "sensing_radius": st.one_of(ROUTE_BAD_PY["sensing_radius"], np_scalar_junk),
     "zones": st.one_of(ROUTE_BAD_PY["zones"], np_tables([(4,), (2, 3), (1, 4, 1), (3, 5)], (3, 4))),
     "comm_graph": comm_graph_np(3),
