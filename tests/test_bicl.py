@@ -185,7 +185,10 @@ def test_run_batch_blocks_agree_and_a_run_ignores_its_sweep():
         return jax.tree.map(np.asarray, algo.parameters(runs.algo)), np.asarray(m["t_reward"])
 
     def close(a, b, i, j):
-        jax.tree.map(lambda x, y: np.testing.assert_allclose(x[i], y[j], atol=1e-5), a, b)
+        # rounding between two XLA programs after one iteration of 16 updates: a few parts in
+        # 1e4 on single weights of the 128-wide networks; another run or c differs by far more
+        check = lambda x, y: np.testing.assert_allclose(x[i], y[j], rtol=1e-3, atol=1e-5)  # noqa: E731
+        jax.tree.map(check, a, b)
 
     first, _ = train(1, [0, 1, 2, 1], 1)
     other, _ = train(-1, [0, 1, 2, 1], 1)
