@@ -421,3 +421,30 @@ def test_explore_holds_the_planned_velocities():
 def test_hold_settings_are_checked(cfg, name):
     with pytest.raises(ValueError, match=name):
         _learner(**cfg)
+
+
+@pytest.mark.parametrize("which", ["online", "target"])
+def test_eval_actor_picks_the_greedy_policys_actor(which):
+    """``ddpg.eval_actor``: the greedy velocities are ``v_max tanh`` of the named actor's output,
+    computed here by hand, and after an update (online and target actors apart) the two
+    settings give different velocities from the same learner state."""
+    env, ddpg = _learner(eval_actor=which, policy_delay=1)
+    st = ddpg.init(jax.random.PRNGKey(0))
+    st, _ = ddpg.update(st, _batch(env, jax.random.PRNGKey(1)), jax.random.PRNGKey(2))
+    s = RouteState(pos=jnp.array([1.0, 5.0, 9.0]), t=jnp.array(3, jnp.int32))
+    params = st.actor_target if which == "target" else st.actor
+    obs = env.observe(s)
+    by_hand = [
+        float(env.params.v_max) * math.tanh(float(ddpg.actor.apply(params, obs)[i, 0]))
+        for i in range(env.n_robots)
+    ]
+    x, y = ddpg.greedy(st, s)
+    assert y is None
+    np.testing.assert_allclose(np.asarray(x), by_hand, rtol=1e-5, atol=1e-6)
+    other = _learner(eval_actor="online" if which == "target" else "target")[1]
+    assert not np.allclose(np.asarray(other.greedy(st, s)[0]), np.asarray(x))
+
+
+def test_eval_actor_refuses_other_values():
+    with pytest.raises(ValueError, match="ddpg.eval_actor must be online or target"):
+        _learner(eval_actor="average")

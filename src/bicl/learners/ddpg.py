@@ -176,6 +176,10 @@ class DDPGConfig:
     # draws rarely string one together. 0 = off; Bi-CL's velocity upper level only
     hold_prob: float = struct.field(pytree_node=False, default=0.0)
     hold_steps: int = struct.field(pytree_node=False, default=4)
+    # which actor the greedy policy (evaluation, the deployed team) runs: "online", or
+    # "target", the Polyak average of the online actor (rate tau) that the TD targets use;
+    # training is the same either way
+    eval_actor: str = struct.field(pytree_node=False, default="online")
 
 
 @struct.dataclass
@@ -205,6 +209,8 @@ class DDPG:
         self.env, self.codec, self.cfg, self.gamma = env, codec, cfg, gamma
         auto = not bootstrap_truncation
         self.critic_time = on_off_auto(cfg.critic_time, auto, "ddpg.critic_time")
+        if cfg.eval_actor not in ("online", "target"):
+            raise ValueError(f"ddpg.eval_actor must be online or target, got {cfg.eval_actor!r}")
         self.actor = PerRobot(MLP(cfg.hidden, codec.raw_dim, out_scale=0.1), env.n_robots)
         self.critic = MLP(cfg.hidden, 1, layer_norm=cfg.critic_layer_norm)
         # flatten: one fused Adam update over a single vector instead of one per leaf (the
@@ -284,7 +290,9 @@ class DDPG:
         return self.codec.hold(action, feats, held, value)
 
     def greedy(self, ds: DDPGState, state):
-        return self.codec.greedy(self.env, state, self.raw(ds.actor, state))
+        """Deterministic action of the actor ``eval_actor`` names."""
+        actor = ds.actor_target if self.cfg.eval_actor == "target" else ds.actor
+        return self.codec.greedy(self.env, state, self.raw(actor, state))
 
     def critic_state(self, state) -> jax.Array:
         """The critics' state input: ``state_vector``, its time entry zeroed unless
