@@ -41,14 +41,14 @@ class BiCLConfig:
     (``docs/quality.md``); it doubles the training time. Its actor and critics are 128 x 128
     (the baselines' 64 x 64): on N3_M3, N4_M4 and N5_M4 the width gained 0.1 to 0.4 on top of
     the route's zone features, at about twice the wall time. Its greedy policy runs the
-    target actor, the Polyak average of the online one (``ddpg.eval_actor``): on the same
-    trained runs it scored higher on N3_M3, N4_M4 and N5_M4. The graph upper level's n-step
+    target actor, the Polyak average of the online one (``ddpg.eval_actor``, the learner's
+    default). The graph upper level's n-step
     windows end at exploratory steps (``qmix.cut_at_exploration``), which at the paper's
     10000 episodes brought the graphs measured much closer to their optima
     (``docs/quality.md``).
     """
 
-    ddpg: DDPGConfig = DDPGConfig(updates_per_step=16, hidden=(128, 128), eval_actor="target")
+    ddpg: DDPGConfig = DDPGConfig(updates_per_step=16, hidden=(128, 128))
     qmix: QMIXConfig = QMIXConfig(cut_at_exploration=True)
     imitation: ImitationConfig = ImitationConfig()
     # the upper level's learner: "auto" = by move space (continuous -> actor-critic, discrete

@@ -176,10 +176,11 @@ class DDPGConfig:
     # draws rarely string one together. 0 = off; Bi-CL's velocity upper level only
     hold_prob: float = struct.field(pytree_node=False, default=0.0)
     hold_steps: int = struct.field(pytree_node=False, default=4)
-    # which actor the greedy policy (evaluation, the deployed team) runs: "online", or
-    # "target", the Polyak average of the online actor (rate tau) that the TD targets use;
-    # training is the same either way
-    eval_actor: str = struct.field(pytree_node=False, default="online")
+    # which actor the greedy policy (evaluation, the deployed team) runs: "target", the
+    # Polyak average of the online actor (rate tau) that the TD targets use, or "online";
+    # training is the same either way. The average scored higher on every route preset
+    # measured, for Bi-CL and MADDPG alike (docs/quality.md)
+    eval_actor: str = struct.field(pytree_node=False, default="target")
 
 
 @struct.dataclass
