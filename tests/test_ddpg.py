@@ -448,3 +448,27 @@ def test_eval_actor_picks_the_greedy_policys_actor(which):
 def test_eval_actor_refuses_other_values():
     with pytest.raises(ValueError, match="ddpg.eval_actor must be online or target"):
         _learner(eval_actor="average")
+
+
+def test_shared_actor_is_one_network_each_robot_runs_on_its_own_observation():
+    """``ddpg.share_actor``: one parameter set (no robot axis); each robot's raw output is
+    the MLP applied by hand to its own observation row, on one state and on a batch; an
+    update moves the shared parameters and keeps them finite."""
+    env, ddpg = _learner(share_actor=True, hidden=(8,), policy_delay=1)
+    st = ddpg.init(jax.random.PRNGKey(0))
+    kernel = st.actor["params"]["Dense_0"]["kernel"]
+    assert kernel.shape == (env.obs_dim, 8)  # no leading [n_robots] axis
+    s = RouteState(pos=jnp.array([1.0, 5.0, 9.0]), t=jnp.array(3, jnp.int32))
+    obs = np.asarray(env.observe(s), np.float64)
+    p = jax.tree.map(lambda a: np.asarray(a, np.float64), st.actor["params"])
+    for i in range(env.n_robots):
+        h = np.maximum(obs[i] @ p["Dense_0"]["kernel"] + p["Dense_0"]["bias"], 0.0)
+        out = h @ p["Dense_1"]["kernel"] + p["Dense_1"]["bias"]
+        np.testing.assert_allclose(np.asarray(ddpg.raw(st.actor, s))[i], out, rtol=1e-4, atol=1e-6)
+    batch = _batch(env, jax.random.PRNGKey(1))
+    obs_b = jax.vmap(env.observe)(batch.state)
+    one_by_one = jax.vmap(lambda o: ddpg.actor.apply(st.actor, o))(obs_b)
+    np.testing.assert_allclose(ddpg.actor.apply(st.actor, obs_b), one_by_one, rtol=1e-5)
+    new, _ = ddpg.update(st, batch, jax.random.PRNGKey(2))
+    moved = new.actor["params"]["Dense_0"]["kernel"]
+    assert np.isfinite(np.asarray(moved)).all() and not np.allclose(moved, kernel)

@@ -2,6 +2,8 @@
 
 Per-robot policies are *independent* networks, as in the paper: their parameters are stacked on a
 leading ``[n_robots]`` axis and applied with ``vmap`` (one network per robot, no weight sharing).
+:class:`Shared` is the same interface over one network every robot runs on its own inputs
+(parameter sharing; still decentralised execution).
 """
 
 from __future__ import annotations
@@ -55,6 +57,22 @@ class PerRobot:
         x = jnp.moveaxis(inputs.reshape(-1, self.n, d), 1, 0)  # [n, B, d]
         y = jax.vmap(self.module.apply)(params, x)  # [n, B, out]
         return jnp.moveaxis(y, 0, 1).reshape(*lead, self.n, y.shape[-1])
+
+
+class Shared:
+    """One copy of a module that every robot applies to its own inputs (parameter sharing),
+    with :class:`PerRobot`'s interface: inputs ``[..., n, d]`` -> outputs ``[..., n, out]``.
+    Each robot's input tells it apart (its own position, the mask of whom it sees)."""
+
+    def __init__(self, module: nn.Module, n: int):
+        self.module, self.n = module, n
+
+    def init(self, key: jax.Array, sample_input: jax.Array):
+        """One initialisation; ``sample_input`` is ``[n, d]``."""
+        return self.module.init(key, sample_input[0])
+
+    def apply(self, params, inputs: jax.Array) -> jax.Array:
+        return self.module.apply(params, inputs)
 
 
 class QMixer(nn.Module):

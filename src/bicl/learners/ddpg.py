@@ -22,7 +22,7 @@ from flax import struct
 
 from bicl.envs.protocol import ContinuousMoves, Environment
 from bicl.learners.features import critic_state, on_off_auto
-from bicl.networks import MLP, PerRobot, lr_factor, scale_updates, soft_update
+from bicl.networks import MLP, PerRobot, Shared, lr_factor, scale_updates, soft_update
 from bicl.replay import discount
 from bicl.transition import Transition
 
@@ -181,6 +181,9 @@ class DDPGConfig:
     # training is the same either way. The average scored higher on every route preset
     # measured, for Bi-CL and MADDPG alike (docs/quality.md)
     eval_actor: str = struct.field(pytree_node=False, default="target")
+    # one actor network that every robot runs on its own observation (parameter sharing,
+    # networks.Shared) instead of one network per robot; execution stays decentralised
+    share_actor: bool = struct.field(pytree_node=False, default=False)
 
 
 @struct.dataclass
@@ -212,7 +215,8 @@ class DDPG:
         self.critic_time = on_off_auto(cfg.critic_time, auto, "ddpg.critic_time")
         if cfg.eval_actor not in ("online", "target"):
             raise ValueError(f"ddpg.eval_actor must be online or target, got {cfg.eval_actor!r}")
-        self.actor = PerRobot(MLP(cfg.hidden, codec.raw_dim, out_scale=0.1), env.n_robots)
+        stack = Shared if cfg.share_actor else PerRobot
+        self.actor = stack(MLP(cfg.hidden, codec.raw_dim, out_scale=0.1), env.n_robots)
         self.critic = MLP(cfg.hidden, 1, layer_norm=cfg.critic_layer_norm)
         # flatten: one fused Adam update over a single vector instead of one per leaf (the
         # same arithmetic, far fewer small XLA CPU ops on the per-step update path)
