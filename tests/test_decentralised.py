@@ -112,8 +112,12 @@ def test_robot_ignores_robots_it_does_not_observe(learner, which):
 
 
 def _plain_actor(algo, st, s):
-    """The actors on local observations: ``x^i = v_max tanh(pi^i(o^i))``."""
-    raw = algo.upper.actor.apply(st.upper.actor, algo.env.observe(s))
+    """The actors on local observations: ``x^i = v_max tanh(pi^i(o^i))``, with the actor
+    ``ddpg.eval_actor`` names (by default the target, Polyak-averaged, actor)."""
+    which = algo.upper.cfg.eval_actor
+    assert which in ("online", "target")
+    params = st.upper.actor_target if which == "target" else st.upper.actor
+    raw = algo.upper.actor.apply(params, algo.env.observe(s))
     return algo.env.params.v_max * jnp.tanh(raw[:, 0])
 
 
