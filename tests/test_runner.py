@@ -393,6 +393,19 @@ def test_eval_run_dir_writes_nothing(full):
     assert res["t_reward_mean"] == pytest.approx(np.mean([r["t_reward"] for r in res["runs"]]))
 
 
+def test_run_written_before_eval_actor_keeps_the_online_actor(full):
+    """A config.json written before ``ddpg.eval_actor`` existed ran its greedy policy on the
+    online actor: read back without the key it gets ``online``, not the current default;
+    with the key it keeps what it says."""
+    from bicl.training.config import plan_from_config
+
+    cfg = json.loads((full.out / "config.json").read_text())
+    assert cfg["algo"]["config"]["ddpg"]["eval_actor"] == "target"  # today's default
+    assert plan_from_config(cfg).algo.cfg.ddpg.eval_actor == "target"
+    del cfg["algo"]["config"]["ddpg"]["eval_actor"]
+    assert plan_from_config(cfg).algo.cfg.ddpg.eval_actor == "online"
+
+
 def test_progress_log_lines_when_not_a_terminal(full, tmp_path, capsys):
     runner.train(ENV, out=tmp_path / "log", episodes=16, **{**KW, "progress": True})
     err = capsys.readouterr().err

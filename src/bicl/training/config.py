@@ -507,11 +507,27 @@ def plan_config(plan: Plan) -> dict:
     )
 
 
+#: algorithm settings added after runs were already written, with the value those runs ran
+#: with: a config.json without the key gets this, not the current default
+_ADDED_LATER: dict[tuple[str, str], Any] = {("ddpg", "eval_actor"): "online"}
+
+
+def _with_settings_added_later(algo_config: Any) -> Any:
+    if not isinstance(algo_config, dict):
+        return algo_config
+    out = dict(algo_config)
+    for (section, key), then in _ADDED_LATER.items():
+        if isinstance(out.get(section), dict) and key not in out[section]:
+            out[section] = {**out[section], key: then}
+    return out
+
+
 def plan_from_config(cfg: dict, episodes: int | None = None) -> Plan:
     """Rebuild the plan a ``config.json`` describes (optionally with a new episode budget).
 
     The algorithm config comes from the file, not from the current defaults, so a resumed run
-    keeps its hyper-parameters even if the defaults changed since.
+    keeps its hyper-parameters even if the defaults changed since (a setting added after the
+    file was written takes the value such runs ran with, ``_ADDED_LATER``).
     """
     try:
         train = dict(cfg["train"])
@@ -527,7 +543,7 @@ def plan_from_config(cfg: dict, episodes: int | None = None) -> Plan:
             episodes=budget,
             overrides=cfg["env"]["overrides"],
             config=config,
-            algo_config=cfg["algo"]["config"],
+            algo_config=_with_settings_added_later(cfg["algo"]["config"]),
         )
     except (KeyError, TypeError) as err:
         raise BiclError(f"config.json is missing or has a malformed entry: {err}") from None
