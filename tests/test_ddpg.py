@@ -446,8 +446,38 @@ def test_eval_actor_picks_the_greedy_policys_actor(which):
 
 
 def test_eval_actor_refuses_other_values():
-    with pytest.raises(ValueError, match="ddpg.eval_actor must be online or target"):
-        _learner(eval_actor="average")
+    with pytest.raises(ValueError, match="ddpg.eval_actor must be online, target or average"):
+        _learner(eval_actor="best")
+    with pytest.raises(ValueError, match="ddpg.average_tau"):
+        _learner(eval_actor="average", average_tau=0.0)
+
+
+def test_average_actor_is_the_slow_polyak_recursion_of_the_actor_steps():
+    """``eval_actor = "average"``: the greedy policy's actor is ``a <- (1 - r) a + r actor``
+    after each actor step (rate ``average_tau``), recomputed here from the online actors the
+    updates produce; critic-only updates (``policy_delay = 2``) leave it alone; the other
+    settings keep no such average (``None``, so their states are as before)."""
+    env, ddpg = _learner(eval_actor="average", average_tau=0.3, policy_delay=2)
+    st = ddpg.init(jax.random.PRNGKey(0))
+    flat = lambda p: ravel_pytree(p)[0]  # noqa: E731
+    by_hand = np.asarray(flat(st.actor))
+    np.testing.assert_array_equal(np.asarray(flat(st.actor_average)), by_hand)
+    for i in range(4):
+        st, _ = ddpg.update(st, _batch(env, jax.random.PRNGKey(10 + i)), jax.random.PRNGKey(i))
+        if i % 2 == 0:  # updates 0 and 2 are the actor steps
+            by_hand = 0.7 * by_hand + 0.3 * np.asarray(flat(st.actor))
+        np.testing.assert_allclose(
+            np.asarray(flat(st.actor_average)), by_hand, rtol=1e-5, atol=1e-7
+        )
+    assert not np.allclose(np.asarray(flat(st.actor_average)), np.asarray(flat(st.actor_target)))
+    s = RouteState(pos=jnp.array([1.0, 5.0, 9.0]), t=jnp.array(3, jnp.int32))
+    raw = ddpg.actor.apply(st.actor_average, env.observe(s))[:, 0]
+    x, _ = ddpg.greedy(st, s)
+    np.testing.assert_allclose(
+        np.asarray(x), float(env.params.v_max) * np.tanh(np.asarray(raw)), rtol=1e-5, atol=1e-6
+    )
+    for which in ("online", "target"):
+        assert _learner(eval_actor=which)[1].init(jax.random.PRNGKey(0)).actor_average is None
 
 
 def test_shared_actor_is_one_network_each_robot_runs_on_its_own_observation():

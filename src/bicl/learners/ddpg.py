@@ -177,10 +177,12 @@ class DDPGConfig:
     hold_prob: float = struct.field(pytree_node=False, default=0.0)
     hold_steps: int = struct.field(pytree_node=False, default=4)
     # which actor the greedy policy (evaluation, the deployed team) runs: "target", the
-    # Polyak average of the online actor (rate tau) that the TD targets use, or "online";
-    # training is the same either way. The average scored higher on every route preset
-    # measured, for Bi-CL and MADDPG alike (docs/quality.md)
+    # Polyak average of the online actor (rate tau) that the TD targets use; "average", a
+    # slower Polyak average (rate average_tau) kept for the greedy policy alone; or "online".
+    # Training is the same every way. The target scored higher than the online actor on
+    # every route preset measured, for Bi-CL and MADDPG alike (docs/quality.md)
     eval_actor: str = struct.field(pytree_node=False, default="target")
+    average_tau: float = struct.field(pytree_node=False, default=1e-3)
     # one actor network that every robot runs on its own observation (parameter sharing,
     # networks.Shared) instead of one network per robot; execution stays decentralised
     share_actor: bool = struct.field(pytree_node=False, default=False)
@@ -195,6 +197,9 @@ class DDPGState:
     actor_opt: optax.OptState
     critic_opt: optax.OptState
     updates: jax.Array  # critic updates so far (paces the delayed actor updates)
+    # the greedy policy's own average of the actor (eval_actor = "average"), else None, so
+    # the state (and its checkpoints) are as before for the other settings
+    actor_average: Any = None
 
 
 class DDPG:
@@ -213,8 +218,12 @@ class DDPG:
         self.env, self.codec, self.cfg, self.gamma = env, codec, cfg, gamma
         auto = not bootstrap_truncation
         self.critic_time = on_off_auto(cfg.critic_time, auto, "ddpg.critic_time")
-        if cfg.eval_actor not in ("online", "target"):
-            raise ValueError(f"ddpg.eval_actor must be online or target, got {cfg.eval_actor!r}")
+        if cfg.eval_actor not in ("online", "target", "average"):
+            raise ValueError(
+                f"ddpg.eval_actor must be online, target or average, got {cfg.eval_actor!r}"
+            )
+        if not 0.0 < cfg.average_tau <= 1.0:
+            raise ValueError(f"ddpg.average_tau must be in (0, 1], got {cfg.average_tau}")
         stack = Shared if cfg.share_actor else PerRobot
         self.actor = stack(MLP(cfg.hidden, codec.raw_dim, out_scale=0.1), env.n_robots)
         self.critic = MLP(cfg.hidden, 1, layer_norm=cfg.critic_layer_norm)
@@ -261,6 +270,7 @@ class DDPG:
             actor_opt=self.actor_tx.init(actor),
             critic_opt=self.critic_tx.init(critic),
             updates=jnp.zeros((), jnp.int32),
+            actor_average=actor if self.cfg.eval_actor == "average" else None,
         )
 
     def noise(self, episode: jax.Array) -> jax.Array:
@@ -296,7 +306,8 @@ class DDPG:
 
     def greedy(self, ds: DDPGState, state):
         """Deterministic action of the actor ``eval_actor`` names."""
-        actor = ds.actor_target if self.cfg.eval_actor == "target" else ds.actor
+        which = {"target": ds.actor_target, "average": ds.actor_average, "online": ds.actor}
+        actor = which[self.cfg.eval_actor]
         return self.codec.greedy(self.env, state, self.raw(actor, state))
 
     def critic_state(self, state) -> jax.Array:
@@ -447,5 +458,8 @@ class DDPG:
             actor_opt=a_opt,
             critic_opt=c_opt,
             updates=ds.updates + 1,
+            actor_average=None
+            if ds.actor_average is None
+            else pick(soft_update(ds.actor_average, actor, self.cfg.average_tau), ds.actor_average),
         )
         return new, {"critic_loss": c_loss, "actor_loss": a_loss}
