@@ -113,10 +113,10 @@ def test_robot_ignores_robots_it_does_not_observe(learner, which):
 
 def _plain_actor(algo, st, s):
     """The actors on local observations: ``x^i = v_max tanh(pi^i(o^i))``, with the actor
-    ``ddpg.eval_actor`` names (by default the target, Polyak-averaged, actor)."""
+    ``ddpg.eval_actor`` names (the online actor or one of its Polyak averages)."""
     which = algo.upper.cfg.eval_actor
-    assert which in ("online", "target")
-    params = st.upper.actor_target if which == "target" else st.upper.actor
+    u = st.upper
+    params = {"online": u.actor, "target": u.actor_target, "average": u.actor_average}[which]
     raw = algo.upper.actor.apply(params, algo.env.observe(s))
     return algo.env.params.v_max * jnp.tanh(raw[:, 0])
 

@@ -400,7 +400,10 @@ def test_run_written_before_eval_actor_keeps_the_online_actor(full):
     from bicl.training.config import plan_from_config
 
     cfg = json.loads((full.out / "config.json").read_text())
-    assert cfg["algo"]["config"]["ddpg"]["eval_actor"] == "target"  # today's default
+    ddpg = cfg["algo"]["config"]["ddpg"]
+    assert ddpg["eval_actor"] == "average" and ddpg["policy_delay"] == 1  # Bi-CL's defaults
+    assert plan_from_config(cfg).algo.cfg.ddpg.eval_actor == "average"
+    ddpg["eval_actor"] = "target"
     assert plan_from_config(cfg).algo.cfg.ddpg.eval_actor == "target"
     del cfg["algo"]["config"]["ddpg"]["eval_actor"]
     assert plan_from_config(cfg).algo.cfg.ddpg.eval_actor == "online"

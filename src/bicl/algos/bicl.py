@@ -40,15 +40,24 @@ class BiCLConfig:
     the exact optimum on N3_M3 and N4_M4, and no other setting measured did
     (``docs/quality.md``); it doubles the training time. Its actor and critics are 128 x 128
     (the baselines' 64 x 64): on N3_M3, N4_M4 and N5_M4 the width gained 0.1 to 0.4 on top of
-    the route's zone features, at about twice the wall time. Its greedy policy runs the
-    target actor, the Polyak average of the online one (``ddpg.eval_actor``, the learner's
-    default). The graph upper level's n-step
+    the route's zone features, at about twice the wall time. Its
+    actor is updated on every critic update (``ddpg.policy_delay = 1``, TD3's 2 elsewhere),
+    and its greedy policy runs a slow Polyak average of the actor (``ddpg.eval_actor =
+    "average"``, rate ``ddpg.average_tau = 1e-3 / 3``) kept for the greedy policy alone:
+    together they took N5_M4 from 11.1% to 10.0% of the exact optimum and left N3_M3 and
+    N4_M4 level, at about 1.4 times the wall time. The graph upper level's n-step
     windows end at exploratory steps (``qmix.cut_at_exploration``), which at the paper's
     10000 episodes brought the graphs measured much closer to their optima
     (``docs/quality.md``).
     """
 
-    ddpg: DDPGConfig = DDPGConfig(updates_per_step=16, hidden=(128, 128))
+    ddpg: DDPGConfig = DDPGConfig(
+        updates_per_step=16,
+        hidden=(128, 128),
+        policy_delay=1,
+        eval_actor="average",
+        average_tau=1e-3 / 3,
+    )
     qmix: QMIXConfig = QMIXConfig(cut_at_exploration=True)
     imitation: ImitationConfig = ImitationConfig()
     # the upper level's learner: "auto" = by move space (continuous -> actor-critic, discrete
