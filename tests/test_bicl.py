@@ -185,15 +185,18 @@ def test_run_batch_blocks_agree_and_a_run_ignores_its_sweep():
         return jax.tree.map(np.asarray, algo.parameters(runs.algo)), np.asarray(m["t_reward"])
 
     def close(a, b, i, j):
-        # rounding between two XLA programs after one iteration of 16 updates: a few parts in
-        # 1e4 on single weights of the 128-wide networks; another run or c differs by far more
-        check = lambda x, y: np.testing.assert_allclose(x[i], y[j], rtol=1e-3, atol=1e-5)  # noqa: E731
+        # rounding between two XLA programs after one iteration of 16 updates (16 actor steps):
+        # up to about 2e-5 on single weights of the 128-wide networks, whose weights are of
+        # order 1e-2; another run or c differs by far more (checked below)
+        check = lambda x, y: np.testing.assert_allclose(x[i], y[j], rtol=1e-3, atol=1e-4)  # noqa: E731
         jax.tree.map(check, a, b)
 
     first, _ = train(1, [0, 1, 2, 1], 1)
     other, _ = train(-1, [0, 1, 2, 1], 1)
     for i in range(4):
         close(first, other, i, i)
+    with pytest.raises(AssertionError):  # the tolerance still tells runs apart
+        close(first, other, 0, 1)
     # run 0 among different runs (other episode lengths, other c) and among copies of itself
     mixed, t_mixed = train(-1, [0, 1, 2, 1], 3)
     same, t_same = train(-1, [0, 0, 0, 0], 3)
