@@ -306,3 +306,75 @@ def test_bad_upper_level_settings_raise(name, upper, levels, message):
 
     with pytest.raises(ValueError, match=message):
         BiCL(bicl.make(name), TrainConfig(), BiCLConfig(upper=upper, velocity_levels=levels))
+
+
+def _team_explorer(team_explore):
+    from bicl.algos.bicl import BiCLConfig
+    from bicl.learners.qmix import QMIXConfig
+
+    env = bicl.make("graph/dense_3_10/2")
+    qmix = QMIXConfig(
+        hidden=(16,), mixer_embed=8, cut_at_exploration=True, team_explore=team_explore
+    )
+    upper = BiCL(env, TrainConfig(), BiCLConfig(qmix=qmix)).upper
+    return env, upper, upper.init(jax.random.PRNGKey(0))
+
+
+def _explored_options(upper, qs, state, episode, draws=4000):
+    keys = jax.random.split(jax.random.PRNGKey(7), draws)
+    _, rec = jax.jit(jax.vmap(lambda k: upper.explore(qs, state, k, jnp.int32(episode))))(keys)
+    return np.asarray(rec.options)
+
+
+def test_team_exploration_moves_robots_on_one_node_together():
+    """``qmix.team_explore = 1`` at epsilon 1: every step is a joint one, so the three robots
+    on the start node always take the same option, and that option is uniform over the node's
+    valid moves (counted against ``move_mask``); off, they agree only by chance (1 / k^2)."""
+    env, upper, qs = _team_explorer(1.0)
+    state = env.reset(jax.random.PRNGKey(0))
+    assert len(set(np.asarray(state.node).tolist())) == 1  # the preset starts on one node
+    valid = np.flatnonzero(np.asarray(env.move_mask(state))[0])
+    k, draws = len(valid), 4000
+    opts = _explored_options(upper, qs, state, 0, draws)
+    assert (opts == opts[:, :1]).all()
+    counts = np.bincount(opts[:, 0], minlength=env.n_nodes)
+    assert set(np.flatnonzero(counts)) <= set(valid.tolist())
+    sd = np.sqrt(draws * (1 / k) * (1 - 1 / k))
+    assert np.all(np.abs(counts[valid] - draws / k) < 5 * sd)
+
+    env, off, qs0 = _team_explorer(0.0)
+    apart = _explored_options(off, qs0, state, 0, draws)
+    agree = (apart == apart[:, :1]).all(axis=1).mean()
+    assert abs(agree - 1 / k**2) < 5 * np.sqrt((1 / k**2) / draws)
+
+
+def test_team_exploration_rate_and_robots_apart():
+    """At epsilon 1 and ``team_explore = 0.5`` half the steps are joint: robots on one node
+    agree with probability 0.5 + 0.5 / k^2. Robots on different nodes each still draw
+    uniformly over their own valid moves. Values outside [0, 1] are refused."""
+    env, upper, qs = _team_explorer(0.5)
+    state = env.reset(jax.random.PRNGKey(0))
+    k, draws = int(np.asarray(env.move_mask(state))[0].sum()), 6000
+    opts = _explored_options(upper, qs, state, 0, draws)
+    p = 0.5 + 0.5 / k**2
+    agree = (opts == opts[:, :1]).all(axis=1).mean()
+    assert abs(agree - p) < 5 * np.sqrt(p * (1 - p) / draws)
+
+    # three different nodes, each with a choice of moves (not the goal, where a robot stays)
+    choice = [
+        v
+        for v in range(env.n_nodes)
+        if np.asarray(env.move_mask(state.replace(node=jnp.full((3,), v, jnp.int32))))[0].sum() > 1
+    ]
+    apart = state.replace(node=jnp.asarray(choice[:3], jnp.int32))
+    mask = np.asarray(env.move_mask(apart))
+    opts = _explored_options(upper, qs, apart, 0, draws)
+    for i in range(env.n_robots):
+        valid = np.flatnonzero(mask[i])
+        counts = np.bincount(opts[:, i], minlength=env.n_nodes)
+        assert set(np.flatnonzero(counts)) <= set(valid.tolist())
+        q = 1 / len(valid)
+        assert np.all(np.abs(counts[valid] - draws * q) < 5 * np.sqrt(draws * q * (1 - q)))
+    for bad in (-0.1, 1.5):
+        with pytest.raises(ValueError, match="team_explore must be in"):
+            _team_explorer(bad)

@@ -117,6 +117,12 @@ class QMIXConfig:
     # option, as Watkins's Q(lambda) cuts its trace: the targets are then the greedy team's
     # returns, not returns mixed with teammates' random moves (bicl.replay.nstep_transition)
     cut_at_exploration: bool = struct.field(pytree_node=False, default=False)
+    # team exploration: on top of each robot's own epsilon draw, with probability
+    # team_explore x epsilon a step is one joint exploratory step: every robot draws a random
+    # valid option from one shared noise, so robots with the same options (on the graph: on
+    # one node) take the same one and move together. Independent draws almost never move two
+    # co-located robots together once epsilon is small; 0 = off
+    team_explore: float = struct.field(pytree_node=False, default=0.0)
 
 
 @struct.dataclass
@@ -150,6 +156,8 @@ class QMIX:
             raise ValueError(
                 f"qmix.overestimate_weight must be in (0, 1], got {cfg.overestimate_weight}"
             )
+        if not 0.0 <= cfg.team_explore <= 1.0:
+            raise ValueError(f"qmix.team_explore must be in [0, 1], got {cfg.team_explore}")
         self.env, self.codec, self.cfg, self.gamma = env, codec, cfg, gamma
         continuous = isinstance(env.move_space, ContinuousMoves)
         ln = on_off_auto(cfg.layer_norm, continuous, "qmix.layer_norm")
@@ -190,13 +198,24 @@ class QMIX:
         return self.codec.decode(self.env, state, self.greedy_options(qs, state))
 
     def explore(self, qs: QMIXState, state, key, episode):
-        """Epsilon-greedy over valid actions: ``((x, y or None), QMIXRecord)``."""
+        """Epsilon-greedy over valid actions, with ``team_explore`` joint steps:
+        ``((x, y or None), QMIXRecord)``."""
         k_u, k_r = jax.random.split(key)
         mask = self.codec.mask(self.env, state)
         rand = jax.random.categorical(k_r, masked_logits(jnp.zeros(mask.shape), mask))
         greedy = self.greedy_options(qs, state)
-        take_random = jax.random.uniform(k_u, greedy.shape) < self.epsilon(episode)
+        eps = self.epsilon(episode)
+        take_random = jax.random.uniform(k_u, greedy.shape) < eps
         a = jnp.where(take_random, rand, greedy).astype(jnp.int32)
+        if self.cfg.team_explore > 0.0:
+            # own keys (fold_in), so that with the option off the draws above stay as they were
+            k_t, k_g = jax.random.split(jax.random.fold_in(key, 1))
+            # one Gumbel vector for the team: each robot's argmax over its valid options is
+            # uniform on them, and robots with the same valid options pick the same one
+            g = jax.random.gumbel(k_g, (mask.shape[-1],))
+            joint = jnp.argmax(masked_logits(jnp.broadcast_to(g, mask.shape), mask), axis=-1)
+            team = jax.random.uniform(k_t) < self.cfg.team_explore * eps
+            a = jnp.where(team, joint, a).astype(jnp.int32)
         record = QMIXRecord(options=a, explored=jnp.any(a != greedy))
         return self.codec.decode(self.env, state, a), record
 
