@@ -342,9 +342,9 @@ def test_team_exploration_moves_robots_on_one_node_together():
     sd = np.sqrt(draws * (1 / k) * (1 - 1 / k))
     assert np.all(np.abs(counts[valid] - draws / k) < 5 * sd)
 
-    env, off, qs0 = _team_explorer(0.0)
-    apart = _explored_options(off, qs0, state, 0, draws)
-    agree = (apart == apart[:, :1]).all(axis=1).mean()
+    _, off, qs0 = _team_explorer(0.0)
+    independent = _explored_options(off, qs0, state, 0, draws)
+    agree = (independent == independent[:, :1]).all(axis=1).mean()
     assert abs(agree - 1 / k**2) < 5 * np.sqrt((1 / k**2) / draws)
 
 
