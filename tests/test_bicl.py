@@ -8,6 +8,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import bicl
 from bicl.algos.base import HParams, TrainConfig
@@ -378,3 +380,126 @@ def test_team_exploration_rate_and_robots_apart():
     for bad in (-0.1, 1.5):
         with pytest.raises(ValueError, match="team_explore must be in"):
             _team_explorer(bad)
+
+
+@settings(max_examples=50, deadline=None)
+@given(
+    weighting=st.sampled_from(["none", "central", "optimistic"]),
+    alpha=st.floats(0.01, 1.0),
+    rows=st.lists(
+        st.tuples(st.floats(-5, 5), st.floats(-5, 5), st.floats(-5, 5), st.booleans()),
+        min_size=1,
+        max_size=16,
+    ),
+)
+def test_wqmix_weight_matches_a_plain_loop(weighting, alpha, rows):
+    """Weighted QMIX's weights, sample by sample as Rashid et al. (2020) define them."""
+    from bicl.learners.qmix import wqmix_weight
+
+    q, y, qg, g = (np.asarray(c) for c in zip(*rows, strict=True))
+    got = wqmix_weight(
+        weighting, alpha, *(jnp.asarray(c, jnp.float32) for c in (q, y, qg)), jnp.asarray(g)
+    )
+    q, y, qg = (c.astype(np.float32) for c in (q, y, qg))
+    want = []
+    for qi, yi, qgi, gi in zip(q, y, qg, g, strict=True):
+        if weighting == "none":
+            want.append(1.0)
+        elif weighting == "central":
+            want.append(1.0 if (yi > qgi or gi) else alpha)
+        else:
+            want.append(1.0 if qi < yi else alpha)
+    np.testing.assert_allclose(np.asarray(got), np.asarray(want, np.float32), rtol=1e-6)
+
+
+def _one_step_game(weighting, alpha, seeds=3, steps=800, batch=128):
+    """Train the graph upper level on a one-step team game at graph 2's start (every robot on
+    node 1, options node 0 / stay / node 4), joint options drawn uniformly: all three to
+    node 0 pays 1, one or two of them there -1, none 0. Returns the greedy joint options and
+    their payoffs, one per seed."""
+    from bicl.algos.bicl import BiCLConfig
+    from bicl.learners.qmix import QMIXConfig, QMIXRecord
+    from bicl.transition import Transition
+
+    env = bicl.make("graph/dense_3_10/2")
+    s0 = env.reset(jax.random.PRNGKey(0))
+    valid = jnp.asarray(np.flatnonzero(np.asarray(env.move_mask(s0))[0]), jnp.int32)
+    assert valid.tolist() == [0, 1, 4]
+    cfg = QMIXConfig(
+        hidden=(32,),
+        mixer_embed=16,
+        central_hidden=(64, 64),
+        lr=5e-3,
+        weighting=weighting,
+        weight_alpha=alpha,
+    )
+    upper = BiCL(env, TrainConfig(), BiCLConfig(qmix=cfg)).upper
+    states = jax.tree.map(lambda x: jnp.broadcast_to(x, (batch, *x.shape)), s0)
+    ones = jnp.ones((batch,), bool)
+
+    def payoff(a):
+        k = jnp.sum(a == 0, axis=-1)
+        return jnp.where(k == 3, 1.0, jnp.where(k > 0, -1.0, 0.0))
+
+    def step(qs, k):
+        a = valid[jax.random.randint(k, (batch, 3), 0, 3)]
+        b = Transition(
+            state=states,
+            x=a,
+            y=jnp.zeros_like(a),
+            reward=payoff(a),
+            next_state=states,
+            terminated=ones,
+            valid=ones,
+            ended=ones,
+            extra=QMIXRecord(options=a, explored=ones),
+        )
+        return upper.update(qs, b, k)[0], None
+
+    def train(key):
+        ki, ks = jax.random.split(key)
+        qs, _ = jax.lax.scan(step, upper.init(ki), jax.random.split(ks, steps))
+        g = upper.greedy_options(qs, s0)
+        return g, payoff(g)
+
+    g, pay = jax.jit(jax.vmap(train))(jax.random.split(jax.random.PRNGKey(1), seeds))
+    return np.asarray(g), np.asarray(pay)
+
+
+def test_weighted_qmix_finds_the_joint_move_plain_qmix_misses():
+    """The monotonic mixer alone values each robot's node 0 by its average over teammates'
+    options (mostly -1), so plain QMIX's greedy team never goes there together; with Weighted
+    QMIX's optimistic weights (alpha 0.1, as Rashid et al. use on matrix games) the greedy
+    team is the game's optimum (all to node 0, payoff 1 by brute force over the 27) on every
+    seed. Plain QMIX stays at the no-coordination payoff 0, every robot off node 0."""
+    best = max(
+        (1.0 if k == 3 else -1.0 if k else 0.0)
+        for k in (sum(o == 0 for o in a) for a in itertools.product([0, 1, 4], repeat=3))
+    )
+    g, pay = _one_step_game("none", 1.0)
+    assert (pay == 0.0).all() and (g != 0).all(), g
+    g, pay = _one_step_game("optimistic", 0.1)
+    assert (pay == best).all() and (g == 0).all(), g
+
+
+def test_weighted_qmix_settings_are_checked_and_plain_state_is_unchanged():
+    from bicl.algos.bicl import BiCLConfig
+    from bicl.learners.qmix import QMIXConfig
+
+    env = bicl.make("graph/dense_3_10/2")
+    for cfg, msg in (
+        (QMIXConfig(weighting="centre"), "weighting must be one of"),
+        (QMIXConfig(weighting="central", weight_alpha=0.0), "weight_alpha must be in"),
+        (QMIXConfig(weight_alpha=1.5), "weight_alpha must be in"),
+    ):
+        with pytest.raises(ValueError, match=msg):
+            BiCL(env, TrainConfig(), BiCLConfig(qmix=cfg))
+    plain = BiCL(env, TrainConfig(), BiCLConfig()).upper.init(jax.random.PRNGKey(0))
+    weighted = BiCL(env, TrainConfig(), BiCLConfig(qmix=QMIXConfig(weighting="central")))
+    cw = weighted.upper.init(jax.random.PRNGKey(0))
+    assert plain.central is None and cw.central is not None
+    # the agents and the mixer start as plain QMIX's do; the central Q* sees state + options
+    same = jax.tree.map(lambda a, b: np.array_equal(a, b), plain.params, cw.params)
+    assert all(jax.tree.leaves(same))
+    kernel = cw.central["params"]["Dense_0"]["kernel"]
+    assert kernel.shape[0] == env.state_dim + env.n_robots * weighted.upper.codec.n_options

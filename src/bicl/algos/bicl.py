@@ -102,7 +102,7 @@ class BiCL(Algorithm):
         else:
             codec = MoveCodec(env, self.cfg.velocity_levels)
             self.upper = QMIX(env, codec, self.cfg.qmix, train.gamma, train.bootstrap_truncation)
-            self.upper_losses = ("td_loss",)
+            self.upper_losses = ("td_loss", "central_loss") if self.upper.weighted else ("td_loss",)
         self.eta = Imitation(env, self.cfg.imitation)
         self.buffer = replay_for(train, self.upper.cfg.n_step, self.upper.window_cut())
 

@@ -123,6 +123,42 @@ class QMIXConfig:
     # one node) take the same one and move together. Independent draws almost never move two
     # co-located robots together once epsilon is small; 0 = off
     team_explore: float = struct.field(pytree_node=False, default=0.0)
+    # Weighted QMIX (Rashid et al. 2020): "none" = plain QMIX. "central" (CW-QMIX) or
+    # "optimistic" (OW-QMIX) add an unrestricted central value Q*(s, u) of the joint option
+    # (an MLP over the mixer's state and every robot's one-hot option, central_hidden wide),
+    # fitted to the same targets, which it then supplies: y = r + gamma^k Q*_target(s', u'),
+    # u' the robots' greedy options at s'. Q_tot's squared error weighs 1 where the sample
+    # may be the best joint option and weight_alpha elsewhere: "central" where y beats Q* of
+    # the greedy joint option or the sample is that option, "optimistic" where Q_tot < y. A
+    # monotonic Q_tot then fits the best joint options first instead of the average over
+    # teammates' options that pulls down a move that pays only when made together
+    weighting: str = struct.field(pytree_node=False, default="none")
+    weight_alpha: float = struct.field(pytree_node=False, default=0.5)
+    central_hidden: tuple[int, ...] = struct.field(pytree_node=False, default=(128, 128))
+
+
+WEIGHTINGS = ("none", "central", "optimistic")
+
+
+def wqmix_weight(
+    weighting: str,
+    alpha: float,
+    q_tot: jax.Array,
+    target: jax.Array,
+    q_star_greedy: jax.Array,
+    is_greedy: jax.Array,
+) -> jax.Array:
+    """Weighted QMIX's per-sample weight of Q_tot's squared error (1 for ``"none"``):
+    ``"central"``: 1 where ``target > q_star_greedy`` (Q* of the greedy joint option) or the
+    sample's joint option is the greedy one, else ``alpha``; ``"optimistic"``: 1 where
+    ``q_tot < target``, else ``alpha``."""
+    if weighting == "none":
+        return jnp.ones_like(target)
+    if weighting == "central":
+        return jnp.where((target > q_star_greedy) | is_greedy, 1.0, alpha)
+    if weighting == "optimistic":
+        return jnp.where(q_tot < target, 1.0, alpha)
+    raise ValueError(f"qmix.weighting must be one of {', '.join(WEIGHTINGS)}, got {weighting!r}")
 
 
 @struct.dataclass
@@ -138,6 +174,11 @@ class QMIXState:
     params: Any  # {"agent": ..., "mixer": ...}
     target: Any
     opt: optax.OptState
+    # Weighted QMIX's central Q* (weighting != "none"), else None, so plain QMIX's state and
+    # parameters stay as they were
+    central: Any = None
+    central_target: Any = None
+    central_opt: Any = None
 
 
 class QMIX:
@@ -158,12 +199,20 @@ class QMIX:
             )
         if not 0.0 <= cfg.team_explore <= 1.0:
             raise ValueError(f"qmix.team_explore must be in [0, 1], got {cfg.team_explore}")
+        if cfg.weighting not in WEIGHTINGS:
+            raise ValueError(
+                f"qmix.weighting must be one of {', '.join(WEIGHTINGS)}, got {cfg.weighting!r}"
+            )
+        if not 0.0 < cfg.weight_alpha <= 1.0:
+            raise ValueError(f"qmix.weight_alpha must be in (0, 1], got {cfg.weight_alpha}")
         self.env, self.codec, self.cfg, self.gamma = env, codec, cfg, gamma
         continuous = isinstance(env.move_space, ContinuousMoves)
         ln = on_off_auto(cfg.layer_norm, continuous, "qmix.layer_norm")
         self.agent = PerRobot(MLP(cfg.hidden, codec.n_options, layer_norm=ln), env.n_robots)
         self.mixer = QMixer(env.n_robots, cfg.mixer_embed, layer_norm=ln)
         self.tx = optax.chain(optax.clip_by_global_norm(cfg.grad_clip), optax.adam(cfg.lr))
+        self.weighted = cfg.weighting != "none"
+        self.central = MLP(cfg.central_hidden, 1)
         self.mixer_time = on_off_auto(cfg.mixer_time, not bootstrap_truncation, "qmix.mixer_time")
 
     def mixer_state(self, state) -> jax.Array:
@@ -178,7 +227,28 @@ class QMIX:
             "agent": self.agent.init(ka, jnp.zeros((n, self.env.obs_dim))),
             "mixer": self.mixer.init(km, jnp.zeros((n,)), jnp.zeros((self.env.state_dim,))),
         }
-        return QMIXState(params=params, target=params, opt=self.tx.init(params))
+        if not self.weighted:
+            return QMIXState(params=params, target=params, opt=self.tx.init(params))
+        # its own key (fold_in), so that the agents and the mixer start as plain QMIX's do
+        central = self.central.init(
+            jax.random.fold_in(key, 1), jnp.zeros((self.env.state_dim + n * self.codec.n_options,))
+        )
+        return QMIXState(
+            params=params,
+            target=params,
+            opt=self.tx.init(params),
+            central=central,
+            central_target=central,
+            central_opt=self.tx.init(central),
+        )
+
+    def q_star(self, central_params, mixer_state: jax.Array, a: jax.Array) -> jax.Array:
+        """Weighted QMIX's central value of the joint option ``a`` int[..., n] at the mixer's
+        state input ``mixer_state`` [..., state_dim]: float[...]."""
+        onehot = jax.nn.one_hot(a, self.codec.n_options).reshape(*a.shape[:-1], -1)
+        return self.central.apply(central_params, jnp.concatenate([mixer_state, onehot], -1))[
+            ..., 0
+        ]
 
     def epsilon(self, episode: jax.Array) -> jax.Array:
         """Exploration rate, decaying linearly over ``eps_decay_episodes``."""
@@ -265,21 +335,59 @@ class QMIX:
         now, nxt = inputs(batch.state), inputs(batch.next_state)
         u_next = masked_logits(self.agent.apply(qs.params["agent"], nxt[0]), nxt[1])
         next_a = jnp.argmax(u_next, axis=-1).astype(jnp.int32)
-        q_next = q_tot(qs.target, nxt, next_a)
+        if self.weighted:  # Weighted QMIX: the central Q* gives the targets
+            q_next = self.q_star(qs.central_target, nxt[2], next_a)
+        else:
+            q_next = q_tot(qs.target, nxt, next_a)
         not_term = 1.0 - batch.terminated.astype(jnp.float32)
         gamma = discount(batch, self.gamma)
         target = jax.lax.stop_gradient(batch.reward + gamma * not_term * q_next)
+        options = batch.extra.options
+        if self.weighted:
+            u_now = masked_logits(self.agent.apply(qs.params["agent"], now[0]), now[1])
+            greedy = jnp.argmax(u_now, axis=-1).astype(jnp.int32)
+            q_star_greedy = self.q_star(qs.central, now[2], greedy)
+            is_greedy = jnp.all(options == greedy, axis=-1)
+        else:
+            q_star_greedy = is_greedy = None
 
         def loss_fn(p):
-            q = q_tot(p, now, batch.extra.options)
+            q = q_tot(p, now, options)
             err = q - target
             # optimism: overestimates (err > 0) weigh overestimate_weight, the rest 1
             weight = w * jnp.where(err > 0, self.cfg.overestimate_weight, 1.0)
+            if self.weighted:
+                weight = weight * jax.lax.stop_gradient(
+                    wqmix_weight(
+                        self.cfg.weighting,
+                        self.cfg.weight_alpha,
+                        q,
+                        target,
+                        q_star_greedy,
+                        is_greedy,
+                    )
+                )
             return jnp.sum(weight * err**2) / norm
 
+        lr = lr_factor(episode, self.cfg.lr_end, self.cfg.lr_decay_episodes)
         loss, grads = jax.value_and_grad(loss_fn)(qs.params)
         upd, opt = self.tx.update(grads, qs.opt, qs.params)
-        upd = scale_updates(upd, lr_factor(episode, self.cfg.lr_end, self.cfg.lr_decay_episodes))
-        params = optax.apply_updates(qs.params, upd)
+        params = optax.apply_updates(qs.params, scale_updates(upd, lr))
         target_p = soft_update(qs.target, params, self.cfg.tau)
-        return QMIXState(params=params, target=target_p, opt=opt), {"td_loss": loss}
+        new = qs.replace(params=params, target=target_p, opt=opt)
+        info = {"td_loss": loss}
+        if self.weighted:
+
+            def central_loss(cp):
+                return jnp.sum(w * (self.q_star(cp, now[2], options) - target) ** 2) / norm
+
+            closs, cgrads = jax.value_and_grad(central_loss)(qs.central)
+            cupd, copt = self.tx.update(cgrads, qs.central_opt, qs.central)
+            central = optax.apply_updates(qs.central, scale_updates(cupd, lr))
+            new = new.replace(
+                central=central,
+                central_target=soft_update(qs.central_target, central, self.cfg.tau),
+                central_opt=copt,
+            )
+            info["central_loss"] = closs
+        return new, info
