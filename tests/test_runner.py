@@ -102,6 +102,30 @@ BASELINE_CONFIG = {
 }  # fmt: skip
 
 
+def test_weighted_qmix_upper_level_resumes_bit_identically(tmp_path):
+    """Bi-CL's graph upper level with Weighted QMIX keeps a central Q* beside its agents and
+    mixer, and Q* gives the later TD targets: a resumed run whose Q* were lost or stale would
+    part from the uninterrupted one. E episodes then resumed to 2E end as 2E straight, bit for
+    bit (parameters and every metric row, Q*'s own loss included)."""
+    config = {
+        **BASELINE_CONFIG, "qmix.hidden": [16, 16], "qmix.mixer_embed": 8,
+        "qmix.central_hidden": [16, 16], "qmix.weighting": "central",
+    }  # fmt: skip
+    kw = dict(c=10.0, seeds=1, seed=0, config=config, progress=False)
+    out = tmp_path / "resumed"
+    first = runner.train("graph/dense_3_5/0", out=out, episodes=4, **kw)
+    resumed = runner.resume(out, episodes=8, progress=False)
+    full = runner.train("graph/dense_3_5/0", out=tmp_path / "full", episodes=8, **kw)
+    assert first.params_sha256 != full.params_sha256
+    assert resumed.params_sha256 == full.params_sha256
+    rows = read_metrics_jsonl(out / "metrics.jsonl")
+    assert [r["episode"] for r in rows] == [0, 4, 8]
+    assert all(r["central_loss"] > 0 for r in rows[1:])
+    assert _rows_without_wall(rows) == _rows_without_wall(
+        read_metrics_jsonl(full.out / "metrics.jsonl")
+    )
+
+
 @pytest.mark.parametrize("algo", sorted(BASELINES))
 def test_baseline_resume_bit_identical(algo, tmp_path):
     """E episodes, then resumed to 2E, end as 2E uninterrupted ones: same parameters (hash) and
