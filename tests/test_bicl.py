@@ -151,11 +151,12 @@ def test_short_training_improves_t_reward():
 
 
 def test_graph_training_runs_with_qmix_upper_level():
-    """On a graph task the upper level is QMIX over moves; a short run stays finite."""
+    """On a graph task the upper level is Weighted QMIX over moves (central weights, by
+    default); a short run stays finite."""
     _, curve, m = _short_run("graph/dense_3_5/0", 2)
     assert np.all(np.isfinite(curve))
     assert np.all(np.asarray(m["episode"]) == 160)
-    for name in ("td_loss", "imitation_loss"):
+    for name in ("td_loss", "central_loss", "imitation_loss"):
         assert np.all(np.isfinite(np.asarray(m[name]))) and np.all(np.asarray(m[name]) > 0)
 
 
@@ -494,7 +495,9 @@ def test_weighted_qmix_settings_are_checked_and_plain_state_is_unchanged():
     ):
         with pytest.raises(ValueError, match=msg):
             BiCL(env, TrainConfig(), BiCLConfig(qmix=cfg))
-    plain = BiCL(env, TrainConfig(), BiCLConfig()).upper.init(jax.random.PRNGKey(0))
+    plain = BiCL(env, TrainConfig(), BiCLConfig(qmix=QMIXConfig())).upper.init(
+        jax.random.PRNGKey(0)
+    )
     weighted = BiCL(env, TrainConfig(), BiCLConfig(qmix=QMIXConfig(weighting="central")))
     cw = weighted.upper.init(jax.random.PRNGKey(0))
     assert plain.central is None and cw.central is not None

@@ -47,8 +47,10 @@ class BiCLConfig:
     together they took N5_M4 from 11.1% to 10.0% of the exact optimum and left N3_M3 and
     N4_M4 level, at about 1.4 times the wall time. The graph upper level's n-step
     windows end at exploratory steps (``qmix.cut_at_exploration``), which at the paper's
-    10000 episodes brought the graphs measured much closer to their optima
-    (``docs/quality.md``).
+    10000 episodes brought the graphs measured much closer to their optima, and it is
+    Weighted QMIX with central weights (``qmix.weighting = "central"``, ``qmix.weight_alpha
+    = 0.05``): on the 15 frozen ``dense_3_10`` graphs that took the gap of the means from
+    7.7% to under 2%, with every graph at or above its naive team (``docs/quality.md``).
     """
 
     ddpg: DDPGConfig = DDPGConfig(
@@ -58,7 +60,7 @@ class BiCLConfig:
         eval_actor="average",
         average_tau=1e-3 / 3,
     )
-    qmix: QMIXConfig = QMIXConfig(cut_at_exploration=True)
+    qmix: QMIXConfig = QMIXConfig(cut_at_exploration=True, weighting="central", weight_alpha=0.05)
     imitation: ImitationConfig = ImitationConfig()
     # the upper level's learner: "auto" = by move space (continuous -> actor-critic, discrete
     # -> QMIX); "qmix" on a continuous-move task learns over velocity_levels evenly spaced
