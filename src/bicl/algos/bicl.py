@@ -50,7 +50,7 @@ class BiCLConfig:
     10000 episodes brought the graphs measured much closer to their optima, and it is
     Weighted QMIX with central weights (``qmix.weighting = "central"``, ``qmix.weight_alpha
     = 0.05``): on the 15 frozen ``dense_3_10`` graphs that took the gap of the means from
-    7.7% to under 2%, with every graph at or above its naive team (``docs/quality.md``).
+    7.7% to 2.1%, with every graph at or above its naive team (``docs/quality.md``).
     """
 
     ddpg: DDPGConfig = DDPGConfig(
