@@ -273,7 +273,8 @@ def test_route_qmix_upper_level_moves_on_integer_speeds():
     env = bicl.make("route/N3_M3")
     tc = TrainConfig(n_envs=4, batch_size=32, buffer_size=512, warmup=64)
     algo = BiCL(env, tc, BiCLConfig(upper="qmix"))
-    assert isinstance(algo.upper, QMIX) and algo.upper_losses == ("td_loss",)
+    # the upper level takes BiCLConfig.qmix, Weighted QMIX by default (its central Q* too)
+    assert isinstance(algo.upper, QMIX) and algo.upper_losses == ("td_loss", "central_loss")
     codec = algo.upper.codec
     np.testing.assert_array_equal(
         np.asarray(codec.decode(env, None, jnp.arange(7))[0]), np.arange(-3.0, 4.0)
@@ -388,7 +389,8 @@ def test_team_exploration_rate_and_robots_apart():
     weighting=st.sampled_from(["none", "central", "optimistic"]),
     alpha=st.floats(0.01, 1.0),
     rows=st.lists(
-        st.tuples(st.floats(-5, 5), st.floats(-5, 5), st.floats(-5, 5), st.booleans()),
+        # float32 values without subnormals, which XLA on CPU flushes to zero
+        st.tuples(*[st.floats(-5, 5, width=32, allow_subnormal=False)] * 3, st.booleans()),
         min_size=1,
         max_size=16,
     ),
