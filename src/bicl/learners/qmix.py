@@ -344,6 +344,8 @@ class QMIX:
         target = jax.lax.stop_gradient(batch.reward + gamma * not_term * q_next)
         options = batch.extra.options
         if self.weighted:
+            # the loss repeats this forward pass; XLA merges the two (the compiled update's
+            # FLOP count is the same with one pass, docs/performance.md)
             u_now = masked_logits(self.agent.apply(qs.params["agent"], now[0]), now[1])
             greedy = jnp.argmax(u_now, axis=-1).astype(jnp.int32)
             q_star_greedy = self.q_star(qs.central, now[2], greedy)
