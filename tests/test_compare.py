@@ -259,6 +259,14 @@ def test_compare_table_and_a_task_without_optimum(run_dir, tmp_path, capsys, mon
     text = capsys.readouterr().out
     assert "cum diff" in text and "executable from local observations: " in text
     assert "optimum (integer velocities 0..3) -28.38 in 15 steps" in text
+    # the DP's plan collides on the ring, but another optimal plan does not (docs/quality.md)
+    assert main(["compare", str(run_dir), "--out", str(out), "--executable"]) == 0
+    text = capsys.readouterr().out
+    learned = json.loads((run_dir / "summary.json").read_text())["runs"][0]["t_reward"]
+    line = "best executable plan from local observations -28.38 in 14 steps: the observation "
+    assert line + "costs 0.00, the learner leaves " in text
+    leaves = float(text.split("the learner leaves ")[1].split()[0])
+    assert leaves == pytest.approx(-28.38 - learned, abs=0.011)
     # a task that defines no exact_space: one line says so, the learned episode still prints
     monkeypatch.setattr(RouteEnv, "exact_space", lambda self: None)
     assert main(["compare", str(run_dir), "--out", str(out), "--json"]) == 0

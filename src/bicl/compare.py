@@ -262,14 +262,13 @@ class Executability:
 def observations(env: Environment, rollout: Any) -> tuple[np.ndarray, np.ndarray]:
     """Each robot's observation ``env.observe(s_t)`` at every real step of a rollout, and what
     Bi-CL's imitation policy chooses a guard from there (the observation plus the robot's own
-    and its neighbours' moves, ``learners.features.local_move_context``): ``[T, n, d]`` each."""
+    and its neighbours' moves, ``learners.features.guard_inputs``): ``[T, n, d]`` each."""
     import jax.numpy as jnp
 
-    from bicl.learners.features import local_move_context
+    from bicl.learners.features import guard_inputs
 
     def one(s, x):
-        o = env.observe(s)
-        return o, jnp.concatenate([o, local_move_context(env, s, x)], axis=1)
+        return env.observe(s), guard_inputs(env, s, x)
 
     obs, gobs = jax.vmap(one)(rollout.states, jnp.asarray(rollout.x))
     steps = int(rollout.length)

@@ -221,6 +221,28 @@ def _valid_moves(space: ExactSpace, states: np.ndarray, slots: np.ndarray, symme
     return ok
 
 
+@dataclasses.dataclass(frozen=True)
+class ValueTables:
+    """The optimum's value of every joint state at every horizon, for searches that need an
+    upper bound on what is left (``bicl.executable``). ``value(idx, h)`` is ``V_h`` of the joint
+    state with per-robot local indices ``idx`` (robot order free when ``symmetric``)."""
+
+    keys: np.ndarray  # int64[S]: sorted joint-state keys
+    radix: np.ndarray  # int64[n]
+    symmetric: bool
+    values: tuple[np.ndarray, ...]  # values[h] = V_h, h = 0 .. stationary; V_h = values[-1] after
+
+    def value(self, idx: np.ndarray, h: int) -> float:
+        """``V_h`` of the joint state ``idx`` (int[n] local indices)."""
+        return float(self.values_of(np.asarray(idx)[None], h)[0])
+
+    def values_of(self, idx: np.ndarray, h: int) -> np.ndarray:
+        """float64[B]: ``V_h`` of a batch of joint states ``idx`` (int[B, n])."""
+        idx = np.sort(idx, axis=1) if self.symmetric else np.asarray(idx)
+        sid = np.searchsorted(self.keys, idx.astype(np.int64) @ self.radix)
+        return self.values[min(h, len(self.values) - 1)][sid]
+
+
 def exact_optimum(
     env: Environment,
     *,
@@ -245,6 +267,26 @@ def exact_optimum(
         included) of the optimal trajectory, which replaying its moves and guards through
         ``bicl.step`` reproduces.
     """
+    limits = {"max_states": max_states, "max_pairs": max_pairs, "max_evals": max_evals}
+    return _solve(env, symmetric, keep_values=False, **limits)[0]
+
+
+def optimum_with_values(
+    env: Environment, *, symmetric: bool | None = None, **limits: int
+) -> tuple[OptimumResult, ValueTables]:
+    """:func:`exact_optimum` and its :class:`ValueTables` (``V_h`` of every joint state for
+    every horizon ``h``; memory ``joint states x backups x 8`` bytes)."""
+    return _solve(env, symmetric, keep_values=True, **limits)
+
+
+def _solve(
+    env: Environment,
+    symmetric: bool | None,
+    keep_values: bool,
+    max_states: int = MAX_STATES,
+    max_pairs: int = MAX_PAIRS,
+    max_evals: int = MAX_EVALS,
+) -> tuple[OptimumResult, ValueTables | None]:
     t0 = time.perf_counter()
     space = _space_for(env)
     n, p_local, d = env.n_robots, len(space.values), space.move_cand.shape[1]
@@ -360,7 +402,9 @@ def exact_optimum(
         nxt[offsets[ds]] = ds
         reward[offsets[ds]] = 0.0
 
-    policy, v = _backward_induction(reward, nxt, offsets, counts, env.max_steps)
+    policy, v, values = _backward_induction(
+        reward, nxt, offsets, counts, env.max_steps, keep_values
+    )
     traj = _replay(env, space, s0, policy, slots, symmetric, keys, radix, offsets, nxt)
     positions, moves, guards, rewards, terminated = traj
     team_return = math.fsum(float(r) for r in rewards)
@@ -369,6 +413,9 @@ def exact_optimum(
         raise AssertionError(f"DP value {dp_value} disagrees with its replay {team_return}")
     arrays = (reward, nxt, kpair, offsets, counts, states, keys, *policy)
     table_bytes = sum(a.nbytes for a in arrays)
+    tables = None
+    if keep_values:
+        tables = ValueTables(keys=keys, radix=radix, symmetric=bool(symmetric), values=values)
     return OptimumResult(
         team_return=team_return,
         dp_value=dp_value,
@@ -388,12 +435,13 @@ def exact_optimum(
         peak_rss_bytes=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
         wall_s=time.perf_counter() - t0,
         action_set=space.action_set,
-    )
+    ), tables
 
 
-def _backward_induction(reward, nxt, offsets, counts, horizon):
-    """``(policy, V)``: ``policy[h - 1][s]`` is the offset (within ``s``'s pairs) of the first
-    best move with ``h`` steps left, ``V`` the value table with ``horizon`` steps left. Stops once
+def _backward_induction(reward, nxt, offsets, counts, horizon, keep_values=False):
+    """``(policy, V, values)``: ``policy[h - 1][s]`` is the offset (within ``s``'s pairs) of the
+    first best move with ``h`` steps left, ``V`` the value table with ``horizon`` steps left and
+    ``values`` every ``V_h`` from ``h = 0`` (only with ``keep_values``; else empty). Stops once
     the table is stationary (the last policy then holds for every longer horizon)."""
     n_states = len(counts)
     dtype = np.int16 if counts.max() < 2**15 else np.int32
@@ -402,6 +450,7 @@ def _backward_induction(reward, nxt, offsets, counts, horizon):
     bounds = np.unique(np.concatenate([cuts, [n_states]]))
     v_prev = np.zeros(n_states, np.float64)
     policy: list[np.ndarray] = []
+    values: list[np.ndarray] = [v_prev] if keep_values else []
     for _ in range(horizon):
         v = np.empty(n_states, np.float64)
         best = np.empty(n_states, dtype)
@@ -417,8 +466,10 @@ def _backward_induction(reward, nxt, offsets, counts, horizon):
         policy.append(best)
         if np.array_equal(v, v_prev):
             break
+        if keep_values:
+            values.append(v)
         v_prev = v
-    return policy, v
+    return policy, v, tuple(values)
 
 
 def _replay(env, space, s0, policy, slots, symmetric, keys, radix, offsets, nxt):

@@ -37,6 +37,15 @@ def add_parser(subparsers) -> None:
     p.add_argument("--run", type=int, default=0, help="run index (0; see bicl eval)")
     p.add_argument("--out", help="output folder (default RUN_DIR/compare)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
+    p.add_argument(
+        "--executable",
+        action="store_true",
+        help=(
+            "also search for the best plan the run's observation model lets a decentralised "
+            "team play, splitting the gap into the observation's part and the learner's "
+            "(bicl optimum --executable)"
+        ),
+    )
     p.set_defaults(func=run)
 
 
@@ -62,14 +71,17 @@ def _load(run_dir: str, k: int):
     return algo, st.algo, env, label
 
 
-def _optimum(env):
-    """``(OptimumResult, None)``, or ``(None, why)`` when the task has none or it is too large."""
-    from bicl.optimum import exact_optimum
+def _optimum(env, with_values: bool = False):
+    """``(OptimumResult, tables, None)`` (tables only ``with_values``), or ``(None, None,
+    why)`` when the task has none or it is too large."""
+    from bicl.optimum import exact_optimum, optimum_with_values
 
     try:
-        return exact_optimum(env), None
+        if with_values:
+            return *optimum_with_values(env), None
+        return exact_optimum(env), None, None
     except BiclError as err:  # no exact_space, a random start, or beyond the size limits
-        return None, str(err)
+        return None, None, str(err)
 
 
 def _plot(cmp, with_optimum: bool, path: Path, title: str) -> Path:
@@ -165,8 +177,8 @@ def run(args) -> int:
     )
     learned = episode_from_rollout(algo.env, jax.device_get(ro))
     arrived = bool(ro.arrived)
-    res, why = _optimum(env)
-    opt = exe = exe_eta = None
+    res, tables, why = _optimum(env, with_values=args.executable)
+    opt = exe = exe_eta = best = None
     if res is not None:
         from bicl.optimum_plots import as_rollout
 
@@ -175,6 +187,10 @@ def run(args) -> int:
         obs, gobs = observations(env, oro)
         exe = executability(obs, opt.x, opt.y)
         exe_eta = executability(obs, opt.x, opt.y, guard_obs=gobs)
+        if args.executable:
+            from bicl.executable import best_executable
+
+            best = best_executable(env, solved=(res, tables))
     # without an optimum the optimum's side is zeros and nothing shows it
     cmp = compare_rewards(opt.reward if opt else [], learned.reward)
     if opt:
@@ -204,6 +220,7 @@ def run(args) -> int:
             "summary": cmp.summary() if opt else None,
             "executability": None if exe is None else exe.to_dict(),
             "executability_with_seen_moves": None if exe_eta is None else exe_eta.to_dict(),
+            "best_executable": None if best is None else best.to_dict(),
             "steps": _steps_json(opt, learned, cmp, env.n_robots),
             "plot": str(plot),
         }
@@ -211,6 +228,17 @@ def run(args) -> int:
         return 0
     _print_table(label, opt, learned, cmp, env.n_robots)
     _print_summary(opt, (learned, arrived), cmp, res, why, exe, exe_eta, plot)
+    if best is not None:
+        from bicl.commands.common import console
+
+        value = f"{best.team_return:.2f}"
+        if not best.exact:
+            value += f" (search budget reached; no executable plan above {best.upper_bound:.2f})"
+        console().print(
+            f"best executable plan from local observations {value} in {best.steps} steps: "
+            f"the observation costs {best.observation_cost:.2f}, the learner leaves "
+            f"{best.team_return - learned.team_return:.2f}"
+        )
     return 0
 
 

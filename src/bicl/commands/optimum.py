@@ -31,17 +31,45 @@ def add_parser(subparsers) -> None:
     p.add_argument(
         "--max-evals", type=int, default=MAX_EVALS, help="utility-evaluation limit (pairs x K^n)"
     )
+    p.add_argument(
+        "--executable",
+        action="store_true",
+        help=(
+            "also the best plan a team of memoryless decentralised policies can play from the "
+            "task's observations (branch and bound; docs/quality.md)"
+        ),
+    )
+    p.add_argument(
+        "--max-nodes",
+        type=int,
+        default=None,
+        help="node budget of the --executable search (default 200000); beyond it an interval",
+    )
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
     """Compute, print and optionally draw the exact optimum."""
+    from bicl.errors import BiclError
+
+    if args.max_nodes is not None and not args.executable:
+        raise BiclError("--max-nodes needs --executable")
+    if args.max_nodes is not None and args.max_nodes < 1:
+        raise BiclError(f"--max-nodes must be >= 1, got {args.max_nodes}")
     env = make_env_from_args(args.env, args.sets)
     from bicl.optimum import exact_optimum
 
-    res = exact_optimum(
-        env, max_states=args.max_states, max_pairs=args.max_pairs, max_evals=args.max_evals
-    )
+    limits = {
+        "max_states": args.max_states,
+        "max_pairs": args.max_pairs,
+        "max_evals": args.max_evals,
+    }
+    res = exact_optimum(env, **limits)
+    exe = None
+    if args.executable:
+        from bicl.executable import MAX_NODES, best_executable
+
+        exe = best_executable(env, max_nodes=args.max_nodes or MAX_NODES, **limits)
     plot = None
     if args.plot:
         from bicl.optimum_plots import plot_optimum
@@ -49,7 +77,8 @@ def run(args) -> int:
         drawn = plot_optimum(env, res, args.plot)
         plot = None if drawn is None else str(drawn)
     if args.json:
-        print(json.dumps({"env": args.env, **res.to_dict(), "plot": plot}))
+        extra = {} if exe is None else {"executable": exe.to_dict()}
+        print(json.dumps({"env": args.env, **res.to_dict(), "plot": plot, **extra}))
         return 0
     from rich.table import Table
 
@@ -70,6 +99,18 @@ def run(args) -> int:
         ("DP tables", f"{res.table_bytes / 2**20:.1f} MiB"),
         ("peak memory (process)", f"{res.peak_rss_bytes / 2**20:.0f} MiB"),
     ]
+    if exe is not None:
+        value = (
+            f"{exe.team_return:.4f}"
+            if exe.exact
+            else (f"{exe.team_return:.4f} .. {exe.upper_bound:.4f} (budget reached)")
+        )
+        rows += [
+            ("best executable from local observations", value),
+            ("what the observation costs", f"{exe.observation_cost:.4f}"),
+            ("executable plan steps", f"{exe.steps}"),
+            ("search nodes", f"{exe.nodes:,}"),
+        ]
     if plot:
         rows.append(("plot", plot))
     for k, v in rows:

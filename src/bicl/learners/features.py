@@ -32,6 +32,12 @@ def local_move_context(env: Environment, state, x: jax.Array) -> jax.Array:
     return jnp.concatenate([f, seen], axis=1)
 
 
+def guard_inputs(env: Environment, state, x: jax.Array) -> jax.Array:
+    """float[n, obs_dim + (n + 1) f]: what robot i's guard is chosen from, ``(o^i, x^i,
+    x^{N_i})``: its observation plus :func:`local_move_context`."""
+    return jnp.concatenate([env.observe(state), local_move_context(env, state, x)], axis=1)
+
+
 def on_off_auto(choice: str, auto: bool, what: str) -> bool:
     """A switch set to ``on``, ``off`` or ``auto`` (then ``auto`` decides), e.g.
     ``qmix.layer_norm`` or ``ppo.value_time``; anything else is a ``ValueError``."""

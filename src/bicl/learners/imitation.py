@@ -12,7 +12,7 @@ import optax
 from flax import struct
 
 from bicl.envs.protocol import Environment
-from bicl.learners.features import local_move_context, move_feature_dim
+from bicl.learners.features import guard_inputs, move_feature_dim
 from bicl.networks import MLP, PerRobot, masked_logits
 
 
@@ -50,9 +50,7 @@ class Imitation:
 
     def inputs(self, state, x: jax.Array) -> jax.Array:
         """float[n, in_dim]: local observation plus own and neighbours' moves."""
-        return jnp.concatenate(
-            [self.env.observe(state), local_move_context(self.env, state, x)], axis=1
-        )
+        return guard_inputs(self.env, state, x)
 
     def logits(self, params, state, x: jax.Array) -> jax.Array:
         raw = self.net.apply(params, self.inputs(state, x))
