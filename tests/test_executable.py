@@ -122,17 +122,21 @@ def test_equals_brute_force_over_policies():
 
 
 def test_plan_replays_and_is_executable_on_a_frozen_graph(capsys):
-    env = bicl.make("graph/dense_3_10/1")  # the presets' ring: the optimum's plan collides
+    # the presets' ring; on graph 6 the guards' commitments bind (a search that forgets them
+    # returns a plan that replays 6.5 lower), docs/quality.md has -14.00
+    env = bicl.make("graph/dense_3_10/6")
     res = best_executable(env)
     assert res.exact and res.team_return <= res.optimum + 1e-6
+    assert res.team_return == pytest.approx(-14.0, abs=1e-4)
     assert res.rewards.sum() == pytest.approx(res.team_return, abs=1e-4)
     assert plan_is_executable(env, res)
-    # the CLI reports the same search
+    # the CLI reports the search; graph 1's value as in docs/quality.md
     assert main(["optimum", "graph/dense_3_10/1", "--executable", "--json"]) == 0
-    got = json.loads(capsys.readouterr().out)["executable"]
-    assert got["team_return"] == pytest.approx(res.team_return)
-    assert got["observation_cost"] == pytest.approx(res.optimum - res.team_return)
-    assert got["moves"] == res.moves.tolist() and got["exact"]
+    got = json.loads(capsys.readouterr().out)
+    exe = got["executable"]
+    assert exe["exact"] and exe["team_return"] == pytest.approx(-18.25, abs=1e-4)
+    assert exe["observation_cost"] == pytest.approx(got["team_return"] - exe["team_return"])
+    assert exe["optimum"] == got["team_return"] and len(exe["moves"]) == exe["steps"]
 
 
 @pytest.mark.parametrize(
