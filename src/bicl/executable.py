@@ -31,6 +31,7 @@ bound).
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import itertools
 import math
@@ -51,6 +52,7 @@ __all__ = ["ExecutableResult", "best_executable"]
 #: default node budget of the search (expanded joint states)
 MAX_NODES = 200_000
 _EPS = 1e-6  # return differences below this are float32 rounding, not a better plan
+_CACHE_STATES = 4096  # expanded states whose children are kept (depth-first revisits them)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -147,19 +149,31 @@ def best_executable(
     children = _children_fn(env, senv, space, d, k)
     full = (1 << env.n_guards) - 1
     move_seen: list[dict[bytes, Any]] = [{} for _ in range(n)]
-    guard_allowed: list[dict[bytes, int]] = [{} for _ in range(n)]
-    cache: dict[bytes, Any] = {}
+    guard_allowed: list[dict[int, int]] = [{} for _ in range(n)]
+    cache: collections.OrderedDict[bytes, Any] = collections.OrderedDict()
+    gin_ids: dict[bytes, int] = {}  # guard inputs seen, numbered (tables key on the number)
     best = {"value": -math.inf, "plan": None}
     counter = {"nodes": 0, "open": -math.inf}
 
     def expand(state):
+        """A state's valid joint moves and their children, kept for the latest states."""
         key = np.asarray(space.local_index(state)).tobytes() + np.asarray(state.t).tobytes()
-        if key not in cache:
-            obs, out = children(state)
-            x, ok, r, ys, gok, rel, gin, nxt, nidx = jax.tree.map(np.asarray, (obs, *out))[1:]
-            obs = np.asarray(obs)
-            arrived = np.asarray(env.arrived(state))
-            cache[key] = (obs, arrived, x, ok, r.astype(np.float64), ys, gok, rel, gin, nxt, nidx)
+        if key in cache:
+            cache.move_to_end(key)
+            return cache[key]
+        obs, out = children(state)
+        out = jax.tree.map(np.asarray, out)
+        valid = np.flatnonzero(out[1])
+        x, _, r, ys, gok, rel, gin, nxt, nidx = jax.tree.map(lambda a: a[valid], out)
+        ids = np.asarray(
+            [[gin_ids.setdefault(row.tobytes(), len(gin_ids)) for row in g] for g in gin],
+            np.int64,
+        ).reshape(len(valid), n)
+        arrived = np.asarray(env.arrived(state))
+        r = r.astype(np.float64)
+        cache[key] = (np.asarray(obs), arrived, x, r, ys, gok, rel, ids, nxt, nidx)
+        if len(cache) > _CACHE_STATES:
+            cache.popitem(last=False)
         return cache[key]
 
     def search(state, t, value, plan):
@@ -172,10 +186,10 @@ def best_executable(
             counter["open"] = max(counter["open"], value + tables.value(_idx(state), horizon - t))
             return
         counter["nodes"] += 1
-        obs, arrived, x, ok, r, ys, gok, rel, gin, nxt, nidx = expand(state)
+        obs, arrived, x, r, ys, gok, rel, gin, nxt, nidx = expand(state)
         h = horizon - t - 1
         obs_keys = [obs[i].tobytes() for i in range(n)]
-        fits = ok.copy()  # joint moves that keep every move commitment
+        fits = np.ones(len(x), bool)  # joint moves that keep every move commitment
         for i in range(n):
             if not arrived[i] and obs_keys[i] in move_seen[i]:
                 fits &= x[:, i] == move_seen[i][obs_keys[i]]
@@ -195,7 +209,7 @@ def best_executable(
             if undo is None:
                 continue
             child = jax.tree.map(lambda a, m=m: a[m], nxt)
-            plan.append((x[m], [gin[m, i].tobytes() for i in range(n)]))
+            plan.append((x[m], gin[m].tolist()))
             search(child, t + 1, value + r[m, g], plan)
             plan.pop()
             _undo(undo, move_seen, guard_allowed)
@@ -239,7 +253,7 @@ def _commit(m, g, arrived, x, ys, rel, gin, obs_keys, move_seen, guard_allowed, 
     recorded) if a guard clashes with an earlier commitment. Returns what to undo."""
     undo = []
     for i in range(len(obs_keys)):
-        gkey = gin[m, i].tobytes()
+        gkey = int(gin[m, i])
         before = guard_allowed[i].get(gkey, full)
         y = int(ys[m, g, i])
         # the raw outputs that have this step's effect: the guard itself, or for "none" every
