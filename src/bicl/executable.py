@@ -116,11 +116,12 @@ def _children_fn(env: Environment, senv: Environment, space, d: int, k: int):
         nxt = env.transition(state, x)
         r = u + env.goal_bonus(state, nxt)
         gin = guard_inputs(env, state, x)
-        return x, ok, r, ys, gok, relevant, gin, nxt, space.local_index(nxt)
+        return x, ok, r, ys, gok, relevant, gin, nxt, space.local_index(nxt), env.done(nxt)
 
     def children(state):
         idx = space.local_index(state)
-        return env.observe(state), jax.vmap(lambda sl: per_move(state, idx, sl))(move_slots)
+        moves = jax.vmap(lambda sl: per_move(state, idx, sl))(move_slots)
+        return env.observe(state), env.arrived(state), moves
 
     return jax.jit(children)
 
@@ -161,23 +162,21 @@ def best_executable(
         if key in cache:
             cache.move_to_end(key)
             return cache[key]
-        obs, out = children(state)
-        out = jax.tree.map(np.asarray, out)
+        obs, arrived, out = jax.tree.map(np.asarray, children(state))
         valid = np.flatnonzero(out[1])
-        x, _, r, ys, gok, rel, gin, nxt, nidx = jax.tree.map(lambda a: a[valid], out)
+        x, _, r, ys, gok, rel, gin, nxt, nidx, done = jax.tree.map(lambda a: a[valid], out)
         ids = np.asarray(
             [[gin_ids.setdefault(row.tobytes(), len(gin_ids)) for row in g] for g in gin],
             np.int64,
         ).reshape(len(valid), n)
-        arrived = np.asarray(env.arrived(state))
         r = r.astype(np.float64)
-        cache[key] = (np.asarray(obs), arrived, x, r, ys, gok, rel, ids, nxt, nidx)
+        cache[key] = (obs, arrived, x, r, ys, gok, rel, ids, nxt, nidx, done)
         if len(cache) > _CACHE_STATES:
             cache.popitem(last=False)
         return cache[key]
 
-    def search(state, t, value, plan):
-        if bool(env.done(state)) or t >= horizon:
+    def search(state, t, value, plan, done):
+        if done or t >= horizon:
             if value > best["value"] + _EPS:
                 best["value"], best["plan"] = value, list(plan)
                 best["allowed"] = [dict(a) for a in guard_allowed]
@@ -186,7 +185,7 @@ def best_executable(
             counter["open"] = max(counter["open"], value + tables.value(_idx(state), horizon - t))
             return
         counter["nodes"] += 1
-        obs, arrived, x, r, ys, gok, rel, gin, nxt, nidx = expand(state)
+        obs, arrived, x, r, ys, gok, rel, gin, nxt, nidx, done_next = expand(state)
         h = horizon - t - 1
         obs_keys = [obs[i].tobytes() for i in range(n)]
         fits = np.ones(len(x), bool)  # joint moves that keep every move commitment
@@ -210,7 +209,7 @@ def best_executable(
                 continue
             child = jax.tree.map(lambda a, m=m: a[m], nxt)
             plan.append((x[m], gin[m].tolist()))
-            search(child, t + 1, value + r[m, g], plan)
+            search(child, t + 1, value + r[m, g], plan, bool(done_next[m]))
             plan.pop()
             _undo(undo, move_seen, guard_allowed)
 
@@ -218,7 +217,7 @@ def best_executable(
         return np.asarray(space.local_index(state))
 
     s0 = env.reset(jax.random.PRNGKey(0))
-    search(s0, 0, 0.0, [])
+    search(s0, 0, 0.0, [], bool(env.done(s0)))
     exact = counter["nodes"] < max_nodes or counter["open"] <= best["value"] + _EPS
     if best["plan"] is None:
         raise InvalidParamError("no plan keeps the policies' commitments to the horizon")
