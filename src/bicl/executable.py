@@ -182,7 +182,8 @@ def best_executable(
                 best["allowed"] = [dict(a) for a in guard_allowed]
             return
         if counter["nodes"] >= max_nodes and best["plan"] is not None:
-            counter["open"] = max(counter["open"], value + tables.value(_idx(state), horizon - t))
+            here = np.asarray(space.local_index(state))
+            counter["open"] = max(counter["open"], value + tables.value(here, horizon - t))
             return
         counter["nodes"] += 1
         obs, arrived, x, r, ys, gok, rel, gin, nxt, nidx, done_next = expand(state)
@@ -213,16 +214,13 @@ def best_executable(
             plan.pop()
             _undo(undo, move_seen, guard_allowed)
 
-    def _idx(state):
-        return np.asarray(space.local_index(state))
-
     s0 = env.reset(jax.random.PRNGKey(0))
     search(s0, 0, 0.0, [], bool(env.done(s0)))
     exact = counter["nodes"] < max_nodes or counter["open"] <= best["value"] + _EPS
     if best["plan"] is None:
         raise InvalidParamError("no plan keeps the policies' commitments to the horizon")
     # each guard input's policy output: one raw guard with every visit's effect (lowest bit)
-    plan, allowed = best["plan"] or [], best.get("allowed")
+    plan, allowed = best["plan"], best["allowed"]
     moves = np.stack([p[0] for p in plan]) if plan else np.zeros((0, n), space.move_cand.dtype)
     guards = np.zeros((len(plan), n), np.int32)
     for t, (_, gkeys) in enumerate(plan):
