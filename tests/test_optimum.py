@@ -366,6 +366,35 @@ def test_relevant_guard_pruning_keeps_the_guard_value():
     assert jax.vmap(pruned.guard_mask)(states, xs).sum() < full  # and it does prune
 
 
+@settings(max_examples=5, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 2**31 - 1), beta=st.sampled_from([0.05, 0.6, 0.95]))
+def test_route_dominant_guards_keep_the_guard_value(seed, beta):
+    # N5_M4's zones overlap two deep; positions on and off the lattice, zone borders and the
+    # goal included, speeds in [-v_max, v_max] with full speed (no guard effect) often
+    env = bicl.make("route/N5_M4", beta=beta)
+    pruned = env.exact_guard_env()
+    assert type(pruned) is not type(env)
+    rng = np.random.default_rng(seed)
+    b, n, vmax = 512, env.n_robots, float(env.params.v_max)
+    marks = np.concatenate([np.asarray(env.params.zones)[:, [0, 2]].ravel(), [30.0]])
+    pos = np.where(rng.random((b, n)) < 0.3, rng.choice(marks, (b, n)), rng.uniform(0, 30, (b, n)))
+    pos = np.where(rng.random((b, n)) < 0.5, np.round(pos), pos)
+    x = np.where(rng.random((b, n)) < 0.3, vmax, rng.uniform(-vmax, vmax, (b, n)))
+    states = env.reset(jax.random.PRNGKey(0)).replace(pos=jnp.asarray(pos, jnp.float32))
+    states = states.replace(t=jnp.zeros(b, jnp.int32))
+    xs = jnp.asarray(x, jnp.float32)
+
+    def value(e):
+        return jax.jit(jax.vmap(lambda s, x: bicl.solve_guards(e, s, x, return_value=True)[1]))
+
+    np.testing.assert_allclose(value(pruned)(states, xs), value(env)(states, xs), rtol=1e-6)
+    m_full = jax.vmap(env.guard_mask)(states, xs)
+    m_pruned = jax.vmap(pruned.guard_mask)(states, xs)
+    assert np.all(m_pruned.sum(axis=-1) >= 1)  # every robot keeps an option
+    assert np.all(~m_pruned | m_full)  # and only feasible ones
+    assert m_pruned.sum() < m_full.sum()  # and it does prune
+
+
 def test_bucketing_by_option_count_keeps_the_value(monkeypatch):
     import bicl.optimum as opt
 

@@ -254,6 +254,10 @@ class RouteEnv(Environment):
         label = f"integer velocities 0..{n_vel - 1}"
         return ExactSpace(vals, cand, ok, make_state, local_index, label)
 
+    def exact_guard_env(self) -> Environment:
+        """:class:`DominantGuardsRoute` over the same parameters (a subclass keeps its own)."""
+        return DominantGuardsRoute(params=self.params) if type(self) is RouteEnv else self
+
     def dynamics_only(self) -> RouteEnv:
         """Observation parameters cleared: the instance's key for its exact optimum."""
         params = self.params.replace(sensing_radius=math.inf, comm_graph=None, zone_features=False)
@@ -271,6 +275,32 @@ class RouteEnv(Environment):
         from bicl.bench.env import NumpyRouteEnv  # lazy: gymnasium, and bench imports us
 
         return NumpyRouteEnv(self, seed=seed)
+
+
+class DominantGuardsRoute(RouteEnv):
+    """The route task with only the guards an optimal lower level (``c = 0``) needs.
+
+    A guard of zone ``j`` by robot ``k`` changes ``utility`` only if some robot that has not
+    arrived is at risk in ``j`` (``C_j > 0``) and ``k``'s factor is below 1 (not at full speed);
+    call such a guard relevant. Since ``0 < beta < 1``, a relevant guard multiplies a positive
+    cost by ``alpha < 1``, so it is never worse than no guard. Here a robot's feasible options
+    are its relevant guards, or "none" alone when it has none: every joint guard of the task
+    has a twin here that is at least as good (irrelevant guards dropped, "none" replaced by any
+    relevant guard), so the maximum over guards is unchanged, while a robot in one zone has
+    one option instead of two and one in two zones two instead of three.
+    """
+
+    def guard_mask(self, state, x):
+        mask = super().guard_mask(state, x)
+        p = self.params
+        risk = zone_risk(state.pos, p.zones) * (~self.arrived(state))[:, None]  # [n, m]
+        slow = self.guard_factor(state, x) < 1.0  # [n]
+        relevant = mask[:, 1:] & (risk.sum(axis=0) > 0)[None, :] & slow[:, None]
+        return jnp.concatenate([~jnp.any(relevant, axis=1, keepdims=True), relevant], axis=1)
+
+    def reference_env(self, seed: int = 0):
+        """None: the NumPy reference steps the plain route task, whose guards differ."""
+        return None
 
 
 # --------------------------------------------------------------------------------------------
