@@ -5,7 +5,10 @@
 
 Each entry is keyed by ``bicl.optimum.params_digest`` and written as soon as it is solved, so
 an interrupted build keeps what it finished. Instances that are too large are reported and
-skipped. Limits: ``--max-pairs`` / ``--max-evals`` (defaults: the library's).
+skipped. Limits: ``--max-pairs`` / ``--max-evals`` (defaults: the library's). An instance
+beyond the library's default limits also keeps its optimal plan (its moves and the solve's
+sizes), so ``bicl compare`` and ``bicl optimum`` can show it without solving again
+(``bicl.optimum.shipped_optimum``). ``--replace`` solves entries already in the table again.
 
     python scripts/build_optima.py --rekey
 
@@ -26,7 +29,7 @@ from pathlib import Path
 
 import bicl
 from bicl.errors import TooLargeError
-from bicl.optimum import MAX_EVALS, MAX_PAIRS, exact_optimum, params_digest
+from bicl.optimum import MAX_EVALS, MAX_PAIRS, MAX_STATES, exact_optimum, params_digest, plan_entry
 
 TABLE = Path(__file__).resolve().parents[1] / "src" / "bicl" / "data" / "optima.json"
 
@@ -38,6 +41,7 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--max-pairs", type=int, default=MAX_PAIRS)
     ap.add_argument("--max-evals", type=int, default=MAX_EVALS)
     ap.add_argument("--rekey", action="store_true", help="re-key entries by name, no solving")
+    ap.add_argument("--replace", action="store_true", help="solve entries in the table again")
     args = ap.parse_args(argv)
     if args.rekey:
         return rekey()
@@ -47,10 +51,10 @@ def main(argv: list[str]) -> int:
     for name in names:
         env = bicl.make(name)
         digest = params_digest(env)
-        if digest in table:
+        if digest in table and not args.replace:
             print(f"{name}: in the table ({table[digest]['team_return']})")
             continue
-        if name in done:
+        if name in done and digest not in table:
             print(f"{name}: table entry has another digest; replacing it")
             table = {k: v for k, v in table.items() if v["name"] != name}
         t0 = time.perf_counter()
@@ -61,6 +65,8 @@ def main(argv: list[str]) -> int:
             continue
         wall = time.perf_counter() - t0
         table[digest] = {"name": name, "team_return": float(res.team_return), "wall_s": wall}
+        if res.n_states > MAX_STATES or res.n_pairs > MAX_PAIRS or res.n_evals > MAX_EVALS:
+            table[digest]["plan"] = plan_entry(res)
         write(table)
         print(f"{name}: {res.team_return:.4f} in {wall:.1f} s", flush=True)
     return 0

@@ -279,6 +279,35 @@ def test_compare_table_and_a_task_without_optimum(run_dir, tmp_path, capsys, mon
     assert "no exact optimum: " in text and "opt x" not in text
 
 
+def test_compare_beyond_the_limits_uses_the_shipped_plan(run_dir, tmp_path, capsys, monkeypatch):
+    import bicl.optimum as opt
+    from bicl.errors import TooLargeError
+
+    env = make(ENV)
+    res = opt.exact_optimum(env)
+    entry = {"name": ENV, "team_return": res.team_return, "plan": opt.plan_entry(res)}
+    monkeypatch.setattr(opt, "_TABLE", {opt.params_digest(env): json.loads(json.dumps(entry))})
+    out = tmp_path / "cmp"
+    assert main(["compare", str(run_dir), "--out", str(out), "--json"]) == 0
+    solved = json.loads(capsys.readouterr().out)
+
+    def too_large(*a, **k):
+        raise TooLargeError("too large here")
+
+    monkeypatch.setattr(opt, "exact_optimum", too_large)
+    monkeypatch.setattr(opt, "optimum_with_values", too_large)
+    assert main(["compare", str(run_dir), "--out", str(out), "--json", "--executable"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    for k in ("optimum", "summary", "executability", "steps"):
+        assert data[k] == solved[k], k
+    assert data["optimum_missing"] is None and data["best_executable"] is None
+    assert "too large here" in data["best_executable_missing"]
+    assert main(["compare", str(run_dir), "--out", str(out), "--executable"]) == 0
+    assert "best executable plan: not searched (the optimum's plan is the shipped" in (
+        capsys.readouterr().out
+    )
+
+
 @pytest.mark.parametrize(
     "argv, message",
     [

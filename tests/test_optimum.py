@@ -345,6 +345,36 @@ def test_command_json_and_plots(tmp_path, capsys):
     assert plot_optimum(g, res, tmp_path / "graph.png").stat().st_size > 0
 
 
+def test_shipped_plan_replays_to_the_solved_optimum(monkeypatch, capsys):
+    import json
+
+    import bicl.optimum as opt
+
+    env = bicl.make("route/N3_M3")
+    res = exact_optimum(env)
+    entry = {"name": "route/N3_M3", "team_return": res.team_return, "plan": opt.plan_entry(res)}
+    table = {opt.params_digest(env): json.loads(json.dumps(entry))}  # as read from the file
+    monkeypatch.setattr(opt, "_TABLE", table)
+    got = opt.shipped_optimum(env)
+    for f in ("positions", "moves", "guards", "rewards"):
+        np.testing.assert_array_equal(getattr(got, f), getattr(res, f), err_msg=f)
+    for f in (*opt.PLAN_STATS, "terminated", "n_local", "n_moves", "action_set"):
+        assert getattr(got, f) == getattr(res, f), f
+    assert got.team_return == pytest.approx(res.team_return, abs=1e-9)
+    assert opt.shipped_optimum(bicl.make("route/N4_M4")) is None  # not in this table
+    # beyond the limits the command answers from the plan, and says so; never --executable
+    assert _cli(["optimum", "route/N3_M3", "--max-states", "10", "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["shipped"] and data["team_return"] == pytest.approx(res.team_return)
+    assert data["moves"] == res.moves.tolist() and data["n_pairs"] == res.n_pairs
+    with pytest.raises(bicl.TooLargeError, match="--executable needs it solved here"):
+        _cli(["optimum", "route/N3_M3", "--max-states", "10", "--executable"])
+    # a plan that no longer gives the table's value is refused
+    table[opt.params_digest(env)]["plan"]["moves"][0] = [0, 0, 0]
+    with pytest.raises(bicl.InvalidParamError, match="the task changed since it was solved"):
+        opt.shipped_optimum(env)
+
+
 def test_relevant_guard_pruning_keeps_the_guard_value():
     env = bicl.make("graph/dense_3_10/2")
     pruned = env.exact_guard_env()

@@ -567,6 +567,69 @@ def known_optimum(env: Environment) -> float | None:
     return None if entry is None else float(entry["team_return"])
 
 
+#: OptimumResult fields a shipped plan keeps from its solve (the rest is rebuilt by replaying it)
+PLAN_STATS = (
+    "n_states", "n_pairs", "n_evals", "symmetric", "backups", "table_bytes", "peak_rss_bytes",
+    "wall_s",
+)  # fmt: skip
+
+
+def plan_entry(result: OptimumResult) -> dict[str, Any]:
+    """The table entry's ``plan`` of a solved instance: its moves and its solve's sizes."""
+    return {
+        "moves": np.asarray(result.moves).tolist(),
+        **{k: getattr(result, k) for k in PLAN_STATS},
+    }
+
+
+def shipped_optimum(env: Environment) -> OptimumResult | None:
+    """The optimum of ``env`` from the plan in the shipped table, for instances solved there
+    beyond the default limits (``None`` when the table holds no plan for ``env``).
+
+    The plan's moves are played from reset with the guards solved exactly at every step, as
+    :func:`exact_optimum`'s own replay does; its sizes and ``wall_s`` are those of the solve
+    that found it. Raises ``InvalidParamError`` when the replay no longer gives the table's
+    value (the task's code changed since; rebuild the entry with ``scripts/build_optima.py``).
+    """
+    entry = optima_table().get(params_digest(env))
+    if entry is None or "plan" not in entry:
+        return None
+    plan, space = entry["plan"], _space_for(env)
+    guard_fn = jax.jit(lambda s, x: solve_guards(env, s, x))
+    state = env.reset(jax.random.PRNGKey(0))
+    positions, guards, rewards = [], [], []
+    moves = np.asarray(plan["moves"], space.move_cand.dtype).reshape(-1, env.n_robots)
+    for x in moves:
+        y = guard_fn(state, jnp.asarray(x))
+        out = step(env, state, jnp.asarray(x), y)
+        positions.append(space.values[np.asarray(space.local_index(state))])
+        guards.append(np.asarray(y))
+        rewards.append(np.float32(out.reward))
+        state = out.next_state
+    positions.append(space.values[np.asarray(space.local_index(state))])
+    team_return = math.fsum(float(r) for r in rewards)
+    if abs(team_return - float(entry["team_return"])) > 1e-4 * max(1.0, abs(team_return)):
+        raise InvalidParamError(
+            f"the shipped plan of {entry['name']} replays to {team_return:.4f}, not the table's "
+            f"{entry['team_return']:.4f}: the task changed since it was solved"
+        )
+    return OptimumResult(
+        team_return=team_return,
+        dp_value=float(entry["team_return"]),
+        positions=np.stack(positions),
+        moves=moves,
+        guards=np.stack(guards).astype(np.int32)
+        if guards
+        else np.zeros((0, env.n_robots), np.int32),
+        rewards=np.asarray(rewards, np.float32),
+        terminated=bool(env.done(state)),
+        n_local=len(space.values),
+        n_moves=int(space.move_cand.shape[1]),
+        action_set=space.action_set,
+        **{k: plan[k] for k in PLAN_STATS},
+    )
+
+
 def optimum_return(env: Environment, **limits: int) -> float | None:
     """``exact_optimum(env).team_return``, or ``None`` when the instance is too large
     (``TooLargeError``) or has no exact optimum here (a random start, another task).

@@ -72,15 +72,19 @@ def _load(run_dir: str, k: int):
 
 
 def _optimum(env, with_values: bool = False):
-    """``(OptimumResult, tables, None)`` (tables only ``with_values``), or ``(None, None,
-    why)`` when the task has none or it is too large."""
-    from bicl.optimum import exact_optimum, optimum_with_values
+    """``(OptimumResult, tables, None)`` (tables only ``with_values``); ``(OptimumResult,
+    None, why)`` when it is too large to solve here but the shipped table holds its plan;
+    ``(None, None, why)`` when the task has none or it is too large."""
+    from bicl.errors import TooLargeError
+    from bicl.optimum import exact_optimum, optimum_with_values, shipped_optimum
 
     try:
         if with_values:
             return *optimum_with_values(env), None
         return exact_optimum(env), None, None
-    except BiclError as err:  # no exact_space, a random start, or beyond the size limits
+    except TooLargeError as err:  # beyond the limits: the shipped table's plan, if it has one
+        return shipped_optimum(env), None, str(err)
+    except BiclError as err:  # no exact_space or a random start
         return None, None, str(err)
 
 
@@ -178,7 +182,7 @@ def run(args) -> int:
     learned = episode_from_rollout(algo.env, jax.device_get(ro))
     arrived = bool(ro.arrived)
     res, tables, why = _optimum(env, with_values=args.executable)
-    opt = exe = exe_eta = best = None
+    opt = exe = exe_eta = best = best_missing = None
     if res is not None:
         from bicl.optimum_plots import as_rollout
 
@@ -187,7 +191,11 @@ def run(args) -> int:
         obs, gobs = observations(env, oro)
         exe = executability(obs, opt.x, opt.y)
         exe_eta = executability(obs, opt.x, opt.y, guard_obs=gobs)
-        if args.executable:
+        if args.executable and tables is None:  # the shipped plan: no value tables to bound by
+            best_missing = (
+                f"the optimum's plan is the shipped table's, too large to solve here: {why}"
+            )
+        elif args.executable:
             from bicl.executable import best_executable
 
             best = best_executable(env, solved=(res, tables))
@@ -216,11 +224,12 @@ def run(args) -> int:
                 "arrived": res.terminated,
                 "action_set": res.action_set,
             },
-            "optimum_missing": why,
+            "optimum_missing": None if res is not None else why,
             "summary": cmp.summary() if opt else None,
             "executability": None if exe is None else exe.to_dict(),
             "executability_with_seen_moves": None if exe_eta is None else exe_eta.to_dict(),
             "best_executable": None if best is None else best.to_dict(),
+            "best_executable_missing": best_missing,
             "steps": _steps_json(opt, learned, cmp, env.n_robots),
             "plot": str(plot),
         }
@@ -228,6 +237,10 @@ def run(args) -> int:
         return 0
     _print_table(label, opt, learned, cmp, env.n_robots)
     _print_summary(opt, (learned, arrived), cmp, res, why, exe, exe_eta, plot)
+    if best_missing is not None:
+        from bicl.commands.common import console
+
+        console().print(f"best executable plan: not searched ({best_missing})")
     if best is not None:
         from bicl.commands.common import console
 

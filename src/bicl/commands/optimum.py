@@ -57,14 +57,25 @@ def run(args) -> int:
     if args.max_nodes is not None and args.max_nodes < 1:
         raise BiclError(f"--max-nodes must be >= 1, got {args.max_nodes}")
     env = make_env_from_args(args.env, args.sets)
-    from bicl.optimum import exact_optimum
+    from bicl.errors import TooLargeError
+    from bicl.optimum import exact_optimum, shipped_optimum
 
     limits = {
         "max_states": args.max_states,
         "max_pairs": args.max_pairs,
         "max_evals": args.max_evals,
     }
-    res = exact_optimum(env, **limits)
+    shipped = False
+    try:
+        res = exact_optimum(env, **limits)
+    except TooLargeError as err:
+        # beyond these limits: the shipped table's plan, if it holds one (solved beyond them)
+        res = shipped_optimum(env)
+        if res is None:
+            raise
+        if args.executable:  # the search bounds by the DP's value tables, which ship nowhere
+            raise TooLargeError(f"{err}; --executable needs it solved here") from None
+        shipped = True
     exe = None
     if args.executable:
         from bicl.executable import MAX_NODES, best_executable
@@ -78,7 +89,8 @@ def run(args) -> int:
         plot = None if drawn is None else str(drawn)
     if args.json:
         extra = {} if exe is None else {"executable": exe.to_dict()}
-        print(json.dumps({"env": args.env, **res.to_dict(), "plot": plot, **extra}))
+        out = {"env": args.env, **res.to_dict(), "shipped": shipped, "plot": plot, **extra}
+        print(json.dumps(out))
         return 0
     from rich.table import Table
 
@@ -95,10 +107,12 @@ def run(args) -> int:
         ("state-move pairs", f"{res.n_pairs:,}"),
         ("utility evaluations", f"{res.n_evals:,}"),
         ("backups", f"{res.backups}"),
-        ("time", f"{res.wall_s:.1f} s"),
+        ("time", f"{res.wall_s:.1f} s" + (" (the shipped plan's solve)" if shipped else "")),
         ("DP tables", f"{res.table_bytes / 2**20:.1f} MiB"),
         ("peak memory (process)", f"{res.peak_rss_bytes / 2**20:.0f} MiB"),
     ]
+    if shipped:
+        rows.append(("source", "plan from the shipped table (solved beyond these limits)"))
     if exe is not None:
         value = (
             f"{exe.team_return:.4f}"
