@@ -58,16 +58,20 @@ def run(args) -> int:
         raise BiclError(f"--max-nodes must be >= 1, got {args.max_nodes}")
     env = make_env_from_args(args.env, args.sets)
     from bicl.errors import TooLargeError
-    from bicl.optimum import exact_optimum, shipped_optimum
+    from bicl.optimum import exact_optimum, optimum_with_values, shipped_optimum
 
     limits = {
         "max_states": args.max_states,
         "max_pairs": args.max_pairs,
         "max_evals": args.max_evals,
     }
-    shipped = False
+    shipped, tables = False, None
     try:
-        res = exact_optimum(env, **limits)
+        # with --executable, one solve that also keeps the value tables the search bounds by
+        if args.executable:
+            res, tables = optimum_with_values(env, **limits)
+        else:
+            res = exact_optimum(env, **limits)
     except TooLargeError as err:
         # beyond these limits: the shipped table's plan, if it holds one (solved beyond them)
         res = shipped_optimum(env)
@@ -80,7 +84,7 @@ def run(args) -> int:
     if args.executable:
         from bicl.executable import MAX_NODES, best_executable
 
-        exe = best_executable(env, max_nodes=args.max_nodes or MAX_NODES, **limits)
+        exe = best_executable(env, max_nodes=args.max_nodes or MAX_NODES, solved=(res, tables))
     plot = None
     if args.plot:
         from bicl.optimum_plots import plot_optimum
