@@ -472,39 +472,29 @@ def _backward_induction(reward, nxt, offsets, counts, horizon, keep_values=False
     return policy, v, tuple(values)
 
 
-def _replay(env, space, s0, policy, slots, symmetric, keys, radix, offsets, nxt):
-    """Follow the optimal policy from ``s0`` through ``bicl.step`` (robot identities kept: the
-    sorted state's move ``k`` goes to the robot sorted ``k``-th), checking each successor
-    against the DP table; the rewards are the step's own, as any rollout would get them."""
-    n, horizon = env.n_robots, env.max_steps
+def _play(env, space, state, choose, n_steps):
+    """Play ``n_steps`` joint moves from ``state`` through ``bicl.step``, the guards solved
+    exactly at every step, until the team has arrived. ``choose(t, state)`` gives step ``t``'s
+    joint move and a check of its successor (or ``None``). Returns positions, moves, guards,
+    rewards (each step's own, as any rollout would get them) and whether the team arrived."""
+    n = env.n_robots
     guard_fn = jax.jit(lambda s, x: solve_guards(env, s, x))
-    state = s0
     positions, moves, guards, rewards = [], [], [], []
     terminated = bool(env.done(state))
-    for t in range(horizon):
+    for t in range(n_steps):
         if terminated:
             break
-        idx = np.asarray(space.local_index(state))
-        order = np.argsort(idx, kind="stable") if symmetric else np.arange(n)
-        sidx = idx[order]
-        sid = int(np.searchsorted(keys, sidx.astype(np.int64) @ radix))
-        k = int(policy[min(horizon - t, len(policy)) - 1][sid])
-        a = np.flatnonzero(_valid_moves(space, sidx[None], slots, symmetric)[0])[k]
-        x = np.empty(n, space.move_cand.dtype)
-        x[order] = space.move_cand[sidx, slots[a]]
+        x, check = choose(t, state)
         x = jnp.asarray(x)
         y = guard_fn(state, x)
         out = step(env, state, x, y)
-        s_next = out.next_state
-        nidx = np.asarray(space.local_index(s_next))
-        nkey = (np.sort(nidx) if symmetric else nidx).astype(np.int64) @ radix
-        if int(np.searchsorted(keys, nkey)) != int(nxt[offsets[sid] + k]):
-            raise AssertionError("DP successor disagrees with the environment")
-        positions.append(space.values[idx])
+        if check is not None:
+            check(out.next_state)
+        positions.append(space.values[np.asarray(space.local_index(state))])
         moves.append(np.asarray(x))
         guards.append(np.asarray(y))
         rewards.append(np.float32(out.reward))
-        state = s_next
+        state = out.next_state
         terminated = bool(env.done(state))
     positions.append(space.values[np.asarray(space.local_index(state))])
     return (
@@ -514,6 +504,32 @@ def _replay(env, space, s0, policy, slots, symmetric, keys, radix, offsets, nxt)
         np.asarray(rewards, np.float32),
         terminated,
     )
+
+
+def _replay(env, space, s0, policy, slots, symmetric, keys, radix, offsets, nxt):
+    """Follow the optimal policy from ``s0`` (robot identities kept: the sorted state's move
+    ``k`` goes to the robot sorted ``k``-th), checking each successor against the DP table."""
+    n, horizon = env.n_robots, env.max_steps
+
+    def choose(t, state):
+        idx = np.asarray(space.local_index(state))
+        order = np.argsort(idx, kind="stable") if symmetric else np.arange(n)
+        sidx = idx[order]
+        sid = int(np.searchsorted(keys, sidx.astype(np.int64) @ radix))
+        k = int(policy[min(horizon - t, len(policy)) - 1][sid])
+        a = np.flatnonzero(_valid_moves(space, sidx[None], slots, symmetric)[0])[k]
+        x = np.empty(n, space.move_cand.dtype)
+        x[order] = space.move_cand[sidx, slots[a]]
+
+        def check(s_next):
+            nidx = np.asarray(space.local_index(s_next))
+            nkey = (np.sort(nidx) if symmetric else nidx).astype(np.int64) @ radix
+            if int(np.searchsorted(keys, nkey)) != int(nxt[offsets[sid] + k]):
+                raise AssertionError("DP successor disagrees with the environment")
+
+        return x, check
+
+    return _play(env, space, s0, choose, horizon)
 
 
 # --------------------------------------------------------------------------------------------
@@ -595,18 +611,10 @@ def shipped_optimum(env: Environment) -> OptimumResult | None:
     if entry is None or "plan" not in entry:
         return None
     plan, space = entry["plan"], _space_for(env)
-    guard_fn = jax.jit(lambda s, x: solve_guards(env, s, x))
-    state = env.reset(jax.random.PRNGKey(0))
-    positions, guards, rewards = [], [], []
     moves = np.asarray(plan["moves"], space.move_cand.dtype).reshape(-1, env.n_robots)
-    for x in moves:
-        y = guard_fn(state, jnp.asarray(x))
-        out = step(env, state, jnp.asarray(x), y)
-        positions.append(space.values[np.asarray(space.local_index(state))])
-        guards.append(np.asarray(y))
-        rewards.append(np.float32(out.reward))
-        state = out.next_state
-    positions.append(space.values[np.asarray(space.local_index(state))])
+    s0 = env.reset(jax.random.PRNGKey(0))
+    traj = _play(env, space, s0, lambda t, _: (moves[t], None), len(moves))
+    positions, moves, guards, rewards, terminated = traj
     team_return = math.fsum(float(r) for r in rewards)
     if abs(team_return - float(entry["team_return"])) > 1e-4 * max(1.0, abs(team_return)):
         raise InvalidParamError(
@@ -616,13 +624,11 @@ def shipped_optimum(env: Environment) -> OptimumResult | None:
     return OptimumResult(
         team_return=team_return,
         dp_value=float(entry["team_return"]),
-        positions=np.stack(positions),
+        positions=positions,
         moves=moves,
-        guards=np.stack(guards).astype(np.int32)
-        if guards
-        else np.zeros((0, env.n_robots), np.int32),
-        rewards=np.asarray(rewards, np.float32),
-        terminated=bool(env.done(state)),
+        guards=guards,
+        rewards=rewards,
+        terminated=terminated,
         n_local=len(space.values),
         n_moves=int(space.move_cand.shape[1]),
         action_set=space.action_set,
