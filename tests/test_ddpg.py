@@ -271,6 +271,30 @@ def test_critic_layer_norm_normalises_each_hidden_layer(ln):
     np.testing.assert_allclose(np.asarray(got), want, rtol=1e-4, atol=1e-5)
 
 
+def test_critic_hidden_sets_the_critics_widths_and_leaves_the_actors():
+    """``critic_hidden`` gives the critics their own layers (checked by a numpy forward pass of
+    their parameters); the actors keep ``hidden``; () means the same as ``hidden``."""
+    env, ddpg = _learner(twin_critic=False, hidden=(8, 8), critic_hidden=(16, 4, 12))
+    st = ddpg.init(jax.random.PRNGKey(0))
+    params = st.critic["params"]
+    shapes = [params[f"Dense_{i}"]["kernel"].shape for i in range(4)]
+    assert shapes == [(ddpg.critic_in, 16), (16, 4), (4, 12), (12, 1)]
+    actor = st.actor["params"]
+    assert [actor[f"Dense_{i}"]["kernel"].shape[-1] for i in range(2)] == [8, 8]
+    h = np.asarray(jax.random.normal(jax.random.PRNGKey(1), (ddpg.critic_in,)))
+    x = h
+    for i in range(4):
+        d = params[f"Dense_{i}"]
+        h = h @ np.asarray(d["kernel"]) + np.asarray(d["bias"])
+        h = np.maximum(h, 0.0) if i < 3 else h
+    got = ddpg.critic.apply(st.critic, jnp.asarray(x))
+    np.testing.assert_allclose(np.asarray(got), h, rtol=1e-4, atol=1e-5)
+    _, same = _learner(twin_critic=False, hidden=(8, 8))
+    assert same.init(jax.random.PRNGKey(0)).critic["params"]["Dense_1"]["kernel"].shape == (8, 8)
+    with pytest.raises(ValueError, match="critic_hidden"):
+        _learner(critic_hidden=(16, 0))
+
+
 def test_grid_best_matches_a_loop_over_robots_and_points():
     env, ddpg = _learner(grid_points=5)
     st = ddpg.init(jax.random.PRNGKey(3))

@@ -121,6 +121,9 @@ class DDPGConfig:
     """Hyper-parameters of the actor-critic learner (defaults shared by Bi-CL and MADDPG)."""
 
     hidden: tuple[int, ...] = struct.field(pytree_node=False, default=(64, 64))
+    # the critics' own hidden widths; () = the same as ``hidden`` (the actors keep ``hidden``:
+    # a wider critic refines the values the actors climb without slowing the rollouts)
+    critic_hidden: tuple[int, ...] = struct.field(pytree_node=False, default=())
     actor_lr: float = struct.field(pytree_node=False, default=1e-3)
     critic_lr: float = struct.field(pytree_node=False, default=1e-3)
     tau: float = struct.field(pytree_node=False, default=0.01)
@@ -226,7 +229,12 @@ class DDPG:
             raise ValueError(f"ddpg.average_tau must be in (0, 1], got {cfg.average_tau}")
         stack = Shared if cfg.share_actor else PerRobot
         self.actor = stack(MLP(cfg.hidden, codec.raw_dim, out_scale=0.1), env.n_robots)
-        self.critic = MLP(cfg.hidden, 1, layer_norm=cfg.critic_layer_norm)
+        critic_hidden = tuple(cfg.critic_hidden) or tuple(cfg.hidden)
+        if not all(isinstance(w, int) and not isinstance(w, bool) and w > 0 for w in critic_hidden):
+            raise ValueError(
+                f"ddpg.critic_hidden must be positive integer widths, got {list(cfg.critic_hidden)}"
+            )
+        self.critic = MLP(critic_hidden, 1, layer_norm=cfg.critic_layer_norm)
         # flatten: one fused Adam update over a single vector instead of one per leaf (the
         # same arithmetic, far fewer small XLA CPU ops on the per-step update path)
         self.actor_tx = optax.flatten(
