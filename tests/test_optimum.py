@@ -14,7 +14,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import bicl
-from bicl.envs.graph import make_graph
+from bicl.envs.graph import RelevantGuardsGraph, make_graph
 from bicl.envs.route import RouteEnv, make_route
 from bicl.optimum import count_states, exact_optimum, is_symmetric
 
@@ -435,6 +435,62 @@ def test_bucketing_by_option_count_keeps_the_value(monkeypatch):
         monkeypatch.undo()
         assert bucketed.team_return == pytest.approx(plain.team_return, abs=1e-5)
         assert bucketed.n_evals < plain.n_evals
+
+
+@settings(max_examples=6, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    name=st.sampled_from(["graph/dense_5_10/0", "graph/dense_3_10/2", "graph/sparse_5_15/1"]),
+    seed=st.integers(0, 2**31 - 1),
+    alpha=st.sampled_from([0.1, 0.5, 1.0]),
+)
+def test_graph_guard_value_bound_bounds_the_exact_guards(name, seed, alpha):
+    """The graph's ``guard_value_bound`` is never below the exact guards' utility (the task's
+    own enumeration, unpruned) and equals it wherever it says it is exact."""
+    env = bicl.make(name, alpha_star=alpha)
+    rng = np.random.default_rng(seed)
+    adj = np.asarray(env.params.adjacency) | np.eye(env.n_nodes, dtype=bool)
+    few = rng.choice(env.n_nodes, 3, replace=False)  # few nodes: robots share edges and nodes
+    nodes = rng.choice(few, (256, env.n_robots))
+    nodes[:64] = rng.integers(0, env.n_nodes, (64, env.n_robots))
+    moves = np.array([[rng.choice(np.flatnonzero(adj[v])) for v in row] for row in nodes])
+    states = env.reset(jax.random.PRNGKey(0)).replace(node=jnp.asarray(nodes, jnp.int32))
+    states = states.replace(t=jnp.zeros(256, jnp.int32))
+    xs = jnp.asarray(moves, jnp.int32)
+    best = jax.vmap(lambda s, x: bicl.solve_guards(env, s, x, return_value=True)[1])(states, xs)
+    bound, exact = jax.vmap(env.guard_value_bound)(states, xs)
+    best, bound, exact = np.asarray(best), np.asarray(bound), np.asarray(exact)
+    assert np.all(bound >= best - 1e-5)
+    np.testing.assert_allclose(bound[exact], best[exact], atol=1e-5)
+    if alpha < 1.0:
+        assert exact.any() and not exact.all()  # both cases are exercised
+
+
+class _NoBoundGraph(RelevantGuardsGraph):
+    """The pruned graph without its guard-value bound: the DP evaluates every pair."""
+
+    def guard_value_bound(self, state, x):
+        return None
+
+
+@pytest.mark.parametrize("name", ["graph/dense_3_10/1", "graph/sparse_3_10/4"])
+def test_bounded_lazy_evaluation_equals_evaluating_every_pair(monkeypatch, name):
+    """With the guard-value bound the DP enumerates guards only where a backup needs them: the
+    same value tables at every horizon, the same plan, far fewer evaluations."""
+    import bicl.optimum as opt
+
+    monkeypatch.setattr(opt, "_BUCKET_FROM", 0)  # the per-k path, where the bound is used
+    env = bicl.make(name)
+    lazy, lazy_tables = opt.optimum_with_values(env)
+    full, full_tables = opt.optimum_with_values(_NoBoundGraph(params=env.params))
+    assert lazy.team_return == full.team_return and lazy.dp_value == full.dp_value
+    np.testing.assert_array_equal(lazy.moves, full.moves)
+    np.testing.assert_array_equal(lazy.guards, full.guards)
+    assert len(lazy_tables.values) == len(full_tables.values) and lazy.backups == full.backups
+    for a, b in zip(lazy_tables.values, full_tables.values, strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert lazy.n_evals < full.n_evals / 10
+    if name.startswith("graph/dense"):
+        assert lazy.terminated  # a real crossing, not the stay-put optimum
 
 
 def test_task_without_exact_space_has_no_optimum():

@@ -340,7 +340,7 @@ def _solve(
                 raise AssertionError("closed-form pair counts disagree with the enumeration")
             b, a = np.nonzero(ok)  # row-major: by state, then slot order, as offsets expect
             where = offsets[lo + b] + (np.arange(len(b)) - np.searchsorted(b, b))
-            yield lo, dn, where, st[b], space.move_cand[st[b[:, None], cols], slots[a]]
+            yield lo, dn, where, st[b], space.move_cand[st[b[:, None], cols], slots[a]], a
 
     # pass 1: each pair's largest per-robot count of (relevant) feasible guards, so the exact
     # enumeration runs at k^n for the pair's own k instead of the task-wide bound K^n
@@ -349,20 +349,48 @@ def _solve(
     # (small instances skip it: one compilation is cheaper than the pass)
     per_k = hasattr(getattr(senv, "params", None), "guard_bound")
     per_k = per_k and n_pairs * k_bound**n > _BUCKET_FROM
+    # a task's cheap bound on the guards' value (graph): pass 1 then also gives every pair its
+    # successor and bounded reward, and the enumeration runs only where a backup needs it
+    x0 = jnp.asarray(space.move_cand[idx0, 0])
+    lazy = per_k and senv.guard_value_bound(space.make_state(jnp.asarray(idx0)), x0) is not None
+
+    def successor(s, x):
+        s_next = env.transition(s, x)
+        nidx = space.local_index(s_next)
+        return s_next, jnp.sort(nidx) if symmetric else nidx
 
     def k_of(idx, x):
         s = space.make_state(idx)
-        return jnp.max(jnp.sum(senv.guard_mask(s, x), axis=1))
+        k = jnp.max(jnp.sum(senv.guard_mask(s, x), axis=1))
+        if not lazy:
+            return k
+        bound, exact = senv.guard_value_bound(s, x)
+        s_next, nidx = successor(s, x)
+        return k, bound + env.goal_bonus(s, s_next), exact, nidx
 
     k_batch = jax.jit(jax.vmap(k_of))
     kpair = np.full(offsets[-1], k_bound, np.int8)
+    reward = np.zeros(offsets[-1], np.float32)
+    nxt = np.zeros(offsets[-1], np.int32)
+    exact = np.zeros(offsets[-1] if lazy else 0, bool)  # lazy: the pair's reward is exact
+    slot_of = np.zeros(offsets[-1] if lazy else 0, np.int32)  # lazy: its joint move's slots
     if per_k:
-        for _, _, where, pidx, xs in chunks():
+        for _, _, where, pidx, xs, a in chunks():
             for blo in range(0, len(where), _EVAL_BATCH):
                 sl = slice(blo, blo + _EVAL_BATCH)
-                kpair[where[sl]] = np.asarray(_padded(k_batch, _EVAL_BATCH, pidx[sl], xs[sl]))
+                out = _padded(k_batch, _EVAL_BATCH, pidx[sl], xs[sl])
+                if not lazy:
+                    kpair[where[sl]] = out
+                    continue
+                kpair[where[sl]], reward[where[sl]], exact[where[sl]] = out[:3]
+                nxt[where[sl]] = np.searchsorted(keys, out[3].astype(np.int64) @ radix)
+                slot_of[where[sl]] = a[sl]
     kpair[offsets[np.flatnonzero(done)]] = 0  # self-loops of done states: not evaluated
-    n_evals = int(sum(int(np.sum(kpair == k)) * k**n for k in range(1, k_bound + 1)))
+    if lazy:  # already exact where the bound is (and at done states' self-loops)
+        exact[offsets[np.flatnonzero(done)]] = True
+    # the enumeration's evaluations at most (lazy: only the pairs whose bound is not exact)
+    todo = kpair[~exact] if lazy else kpair
+    n_evals = int(sum(int(np.sum(todo == k)) * k**n for k in range(1, k_bound + 1)))
     if n_evals > max_evals:
         raise TooLargeError(
             f"exact optimum of {n} robots over {p_local} local states ({n_states:,} joint "
@@ -375,9 +403,8 @@ def _solve(
         def pair(idx, x):
             s = space.make_state(idx)
             _, u = solve_guards(solver_env, s, x, return_value=True)
-            s_next = env.transition(s, x)
-            nidx = space.local_index(s_next)
-            return u + env.goal_bonus(s, s_next), jnp.sort(nidx) if symmetric else nidx
+            s_next, nidx = successor(s, x)
+            return u + env.goal_bonus(s, s_next), nidx
 
         return jax.jit(jax.vmap(pair))
 
@@ -385,26 +412,52 @@ def _solve(
         k: pair_fn(senv.replace(params=senv.params.replace(guard_bound=k)) if per_k else senv)
         for k in (range(1, k_bound + 1) if per_k else [k_bound])
     }
-    reward = np.zeros(offsets[-1], np.float32)
-    nxt = np.zeros(offsets[-1], np.int32)
-    for lo, dn, where, pidx, xs in chunks():
-        kp = kpair[where]
+
+    def evaluate(where, pidx, xs):
+        """Exact rewards and successors of the pairs at ``where`` (states ``pidx``, moves
+        ``xs``), each at its own option count; returns the utility evaluations spent."""
+        kp, spent = kpair[where], 0
         for k in np.unique(kp):
             sel = np.flatnonzero(kp == k)
             batch = int(min(_EVAL_BATCH, max(64, _EVAL_ELEMS // int(k) ** n)))
+            batch = min(batch, max(64, 1 << int(len(sel) - 1).bit_length()))  # few: smaller
             for blo in range(0, len(sel), batch):
                 bs = sel[blo : blo + batch]
                 r, nidx = _padded(solvers[int(k)], batch, pidx[bs], xs[bs])
-                reward[where[bs]] = np.asarray(r)
-                nxt[where[bs]] = np.searchsorted(keys, np.asarray(nidx).astype(np.int64) @ radix)
-        # a done state: one zero-reward self-loop, so V stays 0 without special cases
-        ds = lo + np.flatnonzero(dn)
-        nxt[offsets[ds]] = ds
-        reward[offsets[ds]] = 0.0
+                reward[where[bs]] = r
+                nxt[where[bs]] = np.searchsorted(keys, nidx.astype(np.int64) @ radix)
+            spent += len(sel) * int(k) ** n
+        return spent
+
+    def resolve(where):
+        """Lazy: make the rewards at pair indices ``where`` exact; the evaluations spent."""
+        sid = np.searchsorted(offsets, where, side="right") - 1
+        st = states[sid].astype(np.int32)
+        xs = space.move_cand[st, slots[slot_of[where]]]
+        spent = evaluate(where, st, xs)
+        exact[where] = True
+        return spent
+
+    if lazy:
+        n_evals = 0  # counted as the backups resolve pairs
+    else:
+        for _, _, where, pidx, xs, _ in chunks():
+            evaluate(where, pidx, xs)
+    # a done state: one zero-reward self-loop, so V stays 0 without special cases
+    ds = np.flatnonzero(done)
+    nxt[offsets[ds]] = ds
+    reward[offsets[ds]] = 0.0
+
+    lazy_evals = [0]
+
+    def resolve_counted(where):
+        lazy_evals[0] += resolve(where)
 
     policy, v, values = _backward_induction(
-        reward, nxt, offsets, counts, env.max_steps, keep_values
-    )
+        reward, nxt, offsets, counts, env.max_steps, keep_values,
+        exact=exact if lazy else None, resolve=resolve_counted,
+    )  # fmt: skip
+    n_evals += lazy_evals[0]
     traj = _replay(env, space, s0, policy, slots, symmetric, keys, radix, offsets, nxt)
     positions, moves, guards, rewards, terminated = traj
     team_return = math.fsum(float(r) for r in rewards)
@@ -438,28 +491,59 @@ def _solve(
     ), tables
 
 
-def _backward_induction(reward, nxt, offsets, counts, horizon, keep_values=False):
+def _backward_induction(
+    reward, nxt, offsets, counts, horizon, keep_values=False, exact=None, resolve=None
+):
     """``(policy, V, values)``: ``policy[h - 1][s]`` is the offset (within ``s``'s pairs) of the
     first best move with ``h`` steps left, ``V`` the value table with ``horizon`` steps left and
     ``values`` every ``V_h`` from ``h = 0`` (only with ``keep_values``; else empty). Stops once
-    the table is stationary (the last policy then holds for every longer horizon)."""
+    the table is stationary (the last policy then holds for every longer horizon).
+
+    With ``exact`` (bool per pair), a pair's ``reward`` is an upper bound where ``exact`` is
+    false, and ``resolve(pairs)`` makes it exact (setting ``reward`` and ``exact``). Before each
+    backup, every bounded pair whose bound reaches its state's best exact value is resolved
+    (in a state with no exact pair yet, first its best bounded one), so the maximum and the
+    first best move are those of the fully evaluated table."""
     n_states = len(counts)
     dtype = np.int16 if counts.max() < 2**15 else np.int32
     # state chunks of about _BACKUP_CHUNK pairs each, aligned to state boundaries
     cuts = np.searchsorted(offsets, np.arange(0, offsets[-1], _BACKUP_CHUNK), side="right") - 1
     bounds = np.unique(np.concatenate([cuts, [n_states]]))
+    chunks = [
+        (offsets[slo], offsets[shi], offsets[slo:shi] - offsets[slo], counts[slo:shi])
+        for slo, shi in zip(bounds[:-1], bounds[1:], strict=True)
+    ]
     v_prev = np.zeros(n_states, np.float64)
     policy: list[np.ndarray] = []
     values: list[np.ndarray] = [v_prev] if keep_values else []
     for _ in range(horizon):
+        while exact is not None:  # resolve until every possible maximum is exact
+            need = []
+            for plo, phi, starts, cnt in chunks:
+                q = reward[plo:phi] + v_prev[nxt[plo:phi]]
+                ex = exact[plo:phi]
+                best_exact = np.repeat(np.maximum.reduceat(np.where(ex, q, -np.inf), starts), cnt)
+                open_ = ~ex & (q >= best_exact)
+                none = np.repeat(np.logical_or.reduceat(ex, starts), cnt) == 0
+                if np.any(open_ & none):  # states without an exact pair: their best bound
+                    qb = np.where(open_ & none, q, -np.inf)
+                    top = np.repeat(np.maximum.reduceat(qb, starts), cnt)
+                    hit = np.flatnonzero(open_ & none & (qb == top))
+                    seg = np.searchsorted(starts, hit, side="right") - 1
+                    first = np.unique(seg, return_index=True)[1]
+                    open_ &= ~none
+                    open_[hit[first]] = True
+                need.append(plo + np.flatnonzero(open_))
+            need = np.concatenate(need)
+            if not len(need):
+                break
+            resolve(need)
         v = np.empty(n_states, np.float64)
         best = np.empty(n_states, dtype)
-        for slo, shi in zip(bounds[:-1], bounds[1:], strict=True):
-            plo, phi = offsets[slo], offsets[shi]
+        for (plo, phi, starts, cnt), slo, shi in zip(chunks, bounds[:-1], bounds[1:], strict=True):
             q = reward[plo:phi] + v_prev[nxt[plo:phi]]
-            starts = offsets[slo:shi] - plo
             m = np.maximum.reduceat(q, starts)
-            hit = q == np.repeat(m, counts[slo:shi])
+            hit = q == np.repeat(m, cnt)
             first = np.minimum.reduceat(np.where(hit, np.arange(len(q)), len(q)), starts)
             v[slo:shi] = m
             best[slo:shi] = first - starts

@@ -279,6 +279,27 @@ class GraphEnv(Environment):
 
         return ExactSpace(np.arange(n_nodes), cand, ok, make_state, local_index, "every valid move")
 
+    def guard_value_bound(self, state: GraphState, x: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """Every robot's edge discounted by every teammate that could guard it from its new
+        node, as if each could guard all of them at once: an upper bound on the best guards'
+        utility (a guard only ever multiplies a cost by ``alpha_star <= 1``). It is the maximum
+        when no robot can guard two different edges that others traverse, since each then
+        guards its one such edge."""
+        p, n = self.params, self.n_robots
+        new = self.effective_moves(state, x)
+        moving = (new != state.node) & ~self.arrived(state)
+        edge = jnp.where(moving, p.edge_id[state.node, new], -1)
+        base = jnp.where(moving, p.cost_matrix[state.node, new], 0.0)
+        # can[k, i]: robot k could guard the edge robot i traverses
+        can = p.guardable[new][:, jnp.clip(edge, 0)] & (edge >= 0)[None, :]
+        can &= ~jnp.eye(n, dtype=bool)
+        bound = -jnp.sum(base * p.alpha_star ** jnp.sum(can, axis=0))
+        bound -= p.delta * ~jnp.all(self.arrived(state))
+        # robot k's distinct guardable edges: count each edge at its first robot only
+        earlier = jnp.tril(edge[:, None] == edge[None, :], k=-1)  # [i, j]: j < i, same edge
+        first = can & ~jnp.any(can[:, None, :] & earlier[None, :, :], axis=2)
+        return bound, jnp.all(jnp.sum(first, axis=1) <= 1)
+
     def exact_guard_env(self) -> Environment:
         """:class:`RelevantGuardsGraph` over the same parameters (a subclass keeps its own)."""
         return RelevantGuardsGraph(params=self.params) if type(self) is GraphEnv else self

@@ -211,6 +211,14 @@ class Environment(struct.PyTreeNode, abc.ABC):
         lower level on it. Default: the task itself."""
         return self
 
+    def guard_value_bound(self, state: Any, x: jax.Array) -> tuple[jax.Array, jax.Array] | None:
+        """``(bound, exact)``: a cheap upper bound on ``max_y utility(state, x, y)`` and whether
+        it is that maximum, or None (the default): no bound. With one, the exact optimum runs
+        the exact guard enumeration only for the pairs whose bound could still decide a
+        backup (``docs/optimum.md``). Traceable (jit, vmap)."""
+        del state, x
+        return None
+
     def plot_execution(self, rollout: Any, path: Any, title: str) -> str | None:
         """Draw one decentralised episode (an ``evaluation.Rollout``) to the image ``path``
         and return the report's heading for it, or None (the default): no drawing."""
