@@ -4,7 +4,8 @@
     python scripts/build_optima.py --config dense_3_10        # its 15 frozen graphs
 
 Each entry is keyed by ``bicl.optimum.params_digest`` and written as soon as it is solved, so
-an interrupted build keeps what it finished. Instances that are too large are reported and
+an interrupted build keeps what it finished, and builds may run side by side (each merges its
+entries into the file under a lock). Instances that are too large are reported and
 skipped. Limits: ``--max-pairs`` / ``--max-evals`` (defaults: the library's). An instance
 beyond the library's default limits also keeps its optimal plan (its moves and the solve's
 sizes), so ``bicl compare`` and ``bicl optimum`` can show it without solving again
@@ -64,12 +65,26 @@ def main(argv: list[str]) -> int:
             print(f"{name}: too large ({err})")
             continue
         wall = time.perf_counter() - t0
-        table[digest] = {"name": name, "team_return": float(res.team_return), "wall_s": wall}
+        entry = {"name": name, "team_return": float(res.team_return), "wall_s": wall}
         if res.n_states > MAX_STATES or res.n_pairs > MAX_PAIRS or res.n_evals > MAX_EVALS:
-            table[digest]["plan"] = plan_entry(res)
-        write(table)
+            entry["plan"] = plan_entry(res)
+        table = merge(digest, entry)
         print(f"{name}: {res.team_return:.4f} in {wall:.1f} s", flush=True)
     return 0
+
+
+def merge(digest: str, entry: dict) -> dict:
+    """The table on disk with ``entry`` set (and any other entry of its name dropped), written
+    back under a lock, so builds running side by side keep each other's entries."""
+    import fcntl
+
+    with open(TABLE.with_suffix(".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        table = json.loads(TABLE.read_text()) if TABLE.exists() else {}
+        table = {k: v for k, v in table.items() if v["name"] != entry["name"]}
+        table[digest] = entry
+        write(table)
+    return table
 
 
 def write(table: dict) -> None:

@@ -420,7 +420,7 @@ def _solve(
         for k in np.unique(kp):
             sel = np.flatnonzero(kp == k)
             batch = int(min(_EVAL_BATCH, max(64, _EVAL_ELEMS // int(k) ** n)))
-            batch = min(batch, max(64, 1 << int(len(sel) - 1).bit_length()))  # few: smaller
+            batch = 64 if len(sel) <= 64 else batch  # a few pairs (lazy): two shapes only
             for blo in range(0, len(sel), batch):
                 bs = sel[blo : blo + batch]
                 r, nidx = _padded(solvers[int(k)], batch, pidx[bs], xs[bs])
