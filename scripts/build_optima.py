@@ -47,11 +47,11 @@ def main(argv: list[str]) -> int:
     if args.rekey:
         return rekey()
     names = list(args.names) + [f"graph/{c}/{i}" for c in args.config for i in range(15)]
-    table = json.loads(TABLE.read_text()) if TABLE.exists() else {}
-    done = {e["name"] for e in table.values()}
     for name in names:
         env = bicl.make(name)
         digest = params_digest(env)
+        table = json.loads(TABLE.read_text()) if TABLE.exists() else {}  # a build beside us
+        done = {e["name"] for e in table.values()}
         if digest in table and not args.replace:
             print(f"{name}: in the table ({table[digest]['team_return']})")
             continue
