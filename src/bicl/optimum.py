@@ -430,13 +430,13 @@ def _solve(
         return spent
 
     def resolve(where):
-        """Lazy: make the rewards at pair indices ``where`` exact; the evaluations spent."""
+        """Lazy: make the rewards at pair indices ``where`` exact, counting the evaluations."""
+        nonlocal n_evals
         sid = np.searchsorted(offsets, where, side="right") - 1
         st = states[sid].astype(np.int32)
         xs = space.move_cand[st, slots[slot_of[where]]]
-        spent = evaluate(where, st, xs)
+        n_evals += evaluate(where, st, xs)
         exact[where] = True
-        return spent
 
     if lazy:
         n_evals = 0  # counted as the backups resolve pairs
@@ -448,16 +448,10 @@ def _solve(
     nxt[offsets[ds]] = ds
     reward[offsets[ds]] = 0.0
 
-    lazy_evals = [0]
-
-    def resolve_counted(where):
-        lazy_evals[0] += resolve(where)
-
     policy, v, values = _backward_induction(
         reward, nxt, offsets, counts, env.max_steps, keep_values,
-        exact=exact if lazy else None, resolve=resolve_counted,
+        exact=exact if lazy else None, resolve=resolve,
     )  # fmt: skip
-    n_evals += lazy_evals[0]
     traj = _replay(env, space, s0, policy, slots, symmetric, keys, radix, offsets, nxt)
     positions, moves, guards, rewards, terminated = traj
     team_return = math.fsum(float(r) for r in rewards)
