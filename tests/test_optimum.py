@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 
 import bicl
 from bicl.envs.graph import RelevantGuardsGraph, make_graph
-from bicl.envs.route import RouteEnv, make_route
+from bicl.envs.route import DominantGuardsRoute, RouteEnv, make_route
 from bicl.optimum import count_states, exact_optimum, is_symmetric
 
 # ----------------------------------------------------------------------------------------------
@@ -437,15 +437,9 @@ def test_bucketing_by_option_count_keeps_the_value(monkeypatch):
         assert bucketed.n_evals < plain.n_evals
 
 
-@settings(max_examples=6, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(
-    name=st.sampled_from(["graph/dense_5_10/0", "graph/dense_3_10/2", "graph/sparse_5_15/1"]),
-    seed=st.integers(0, 2**31 - 1),
-    alpha=st.sampled_from([0.1, 0.5, 1.0]),
-)
-def test_graph_guard_value_bound_bounds_the_exact_guards(name, seed, alpha):
-    """The graph's ``guard_value_bound`` is never below the exact guards' utility (the task's
-    own enumeration, unpruned) and equals it wherever it says it is exact."""
+def _graph_bound_cases(name, seed, alpha):
+    """The graph's exact best guards' utility (the task's own enumeration, unpruned), its
+    ``guard_value_bound`` and exact flag on 256 states, mostly crowded on three nodes."""
     env = bicl.make(name, alpha_star=alpha)
     rng = np.random.default_rng(seed)
     adj = np.asarray(env.params.adjacency) | np.eye(env.n_nodes, dtype=bool)
@@ -458,11 +452,83 @@ def test_graph_guard_value_bound_bounds_the_exact_guards(name, seed, alpha):
     xs = jnp.asarray(moves, jnp.int32)
     best = jax.vmap(lambda s, x: bicl.solve_guards(env, s, x, return_value=True)[1])(states, xs)
     bound, exact = jax.vmap(env.guard_value_bound)(states, xs)
-    best, bound, exact = np.asarray(best), np.asarray(bound), np.asarray(exact)
+    return np.asarray(best), np.asarray(bound), np.asarray(exact)
+
+
+def _route_bound_cases(name, seed, beta, pruned):
+    """The route's exact best guards' utility, and the ``guard_value_bound`` and exact flag of
+    the task (or of its pruned guards) on 256 states: positions in and between the zones
+    (overlaps give robots several zones to choose from), on the zones' ends, some arrived."""
+    env = bicl.make(name, beta=beta)
+    benv = DominantGuardsRoute(params=env.params) if pruned else env
+    rng = np.random.default_rng(seed)
+    z = np.asarray(env.params.zones)
+    pos = rng.uniform(z[:, 0].min(), z[:, 2].max(), (256, env.n_robots))
+    ends = np.append(z[:, [0, 2]].ravel(), float(env.params.length))
+    pos[:64] = rng.choice(ends, (64, env.n_robots))
+    vmax = float(env.params.v_max)
+    xs = rng.choice([0.0, vmax, -vmax, rng.uniform(-vmax, vmax)], (256, env.n_robots))
+    xs[64:] = rng.uniform(-vmax, vmax, (192, env.n_robots))
+    states = env.reset(jax.random.PRNGKey(0)).replace(
+        pos=jnp.asarray(pos, jnp.float32), t=jnp.zeros(256, jnp.int32)
+    )
+    xs = jnp.asarray(xs, jnp.float32)
+    best = jax.vmap(lambda s, x: bicl.solve_guards(env, s, x, return_value=True)[1])(states, xs)
+    bound, exact = jax.vmap(benv.guard_value_bound)(states, xs)
+    return np.asarray(best), np.asarray(bound), np.asarray(exact)
+
+
+@settings(max_examples=6, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    name=st.sampled_from(["graph/dense_5_10/0", "graph/dense_3_10/2", "graph/sparse_5_15/1"]),
+    seed=st.integers(0, 2**31 - 1),
+    alpha=st.sampled_from([0.1, 0.5, 1.0]),
+)
+def test_graph_guard_value_bound_bounds_the_exact_guards(name, seed, alpha):
+    """The graph's ``guard_value_bound`` is never below the exact guards' utility and equals it
+    wherever it says it is exact."""
+    best, bound, exact = _graph_bound_cases(name, seed, alpha)
     assert np.all(bound >= best - 1e-5)
     np.testing.assert_allclose(bound[exact], best[exact], atol=1e-5)
-    if alpha < 1.0:
-        assert exact.any() and not exact.all()  # both cases are exercised
+
+
+@settings(max_examples=6, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    name=st.sampled_from(["route/N5_M4", "route/N4_M4", "route/N3_M3"]),
+    seed=st.integers(0, 2**31 - 1),
+    beta=st.sampled_from([0.1, 0.6, 0.9]),
+    pruned=st.booleans(),
+)
+def test_route_guard_value_bound_bounds_the_exact_guards(name, seed, beta, pruned):
+    """The route's ``guard_value_bound`` (on the task and on its pruned guards) is never below
+    the exact guards' utility and equals it wherever it says it is exact."""
+    best, bound, exact = _route_bound_cases(name, seed, beta, pruned)
+    assert np.all(bound >= best - 1e-4 * np.maximum(1.0, np.abs(best)))
+    np.testing.assert_allclose(bound[exact], best[exact], rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize(
+    "cases",
+    [
+        functools.partial(_graph_bound_cases, "graph/dense_5_10/0", 0, 0.5),
+        functools.partial(_graph_bound_cases, "graph/dense_3_10/2", 0, 0.1),
+        functools.partial(_route_bound_cases, "route/N5_M4", 0, 0.6, True),
+        functools.partial(_route_bound_cases, "route/N3_M3", 0, 0.6, False),
+    ],
+)
+def test_guard_value_bound_cases_are_both_exact_and_not(cases):
+    """The property tests' states exercise both of the bound's cases, exact and not (and the
+    inexact bound is strictly above the maximum somewhere, so it is a bound, not the value)."""
+    best, bound, exact = cases()
+    assert exact.any() and not exact.all()
+    assert np.any(bound[~exact] > best[~exact] + 1e-3)
+
+
+class _NoBoundRoute(DominantGuardsRoute):
+    """The pruned route without its guard-value bound: the DP evaluates every pair."""
+
+    def guard_value_bound(self, state, x):
+        return None
 
 
 class _NoBoundGraph(RelevantGuardsGraph):
@@ -472,24 +538,31 @@ class _NoBoundGraph(RelevantGuardsGraph):
         return None
 
 
-@pytest.mark.parametrize("name", ["graph/dense_3_10/1", "graph/sparse_3_10/4"])
-def test_bounded_lazy_evaluation_equals_evaluating_every_pair(monkeypatch, name):
+@pytest.mark.parametrize(
+    "name, fewer", [("graph/dense_3_10/1", 10), ("graph/sparse_3_10/4", 10), ("route/N3_M3", 5)]
+)
+def test_bounded_lazy_evaluation_equals_evaluating_every_pair(monkeypatch, name, fewer):
     """With the guard-value bound the DP enumerates guards only where a backup needs them: the
-    same value tables at every horizon, the same plan, far fewer evaluations."""
+    same value tables at every horizon (to float32 rounding), the same plan, far fewer
+    evaluations."""
     import bicl.optimum as opt
 
     monkeypatch.setattr(opt, "_BUCKET_FROM", 0)  # the per-k path, where the bound is used
     env = bicl.make(name)
     lazy, lazy_tables = opt.optimum_with_values(env)
-    full, full_tables = opt.optimum_with_values(_NoBoundGraph(params=env.params))
+    no_bound = _NoBoundRoute if name.startswith("route") else _NoBoundGraph
+    full, full_tables = opt.optimum_with_values(no_bound(params=env.params))
     assert lazy.team_return == full.team_return and lazy.dp_value == full.dp_value
     np.testing.assert_array_equal(lazy.moves, full.moves)
     np.testing.assert_array_equal(lazy.guards, full.guards)
     assert len(lazy_tables.values) == len(full_tables.values) and lazy.backups == full.backups
+    # the graph's bit for bit; the route's exact values come from a smaller enumeration,
+    # rounded another way
+    tol = 0.0 if name.startswith("graph") else 1e-6
     for a, b in zip(lazy_tables.values, full_tables.values, strict=True):
-        np.testing.assert_array_equal(a, b)
-    assert lazy.n_evals < full.n_evals / 10
-    if name.startswith("graph/dense"):
+        np.testing.assert_allclose(a, b, rtol=tol, atol=tol)
+    assert lazy.n_evals < full.n_evals / fewer
+    if not name.startswith("graph/sparse"):
         assert lazy.terminated  # a real crossing, not the stay-put optimum
 
 

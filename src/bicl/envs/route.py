@@ -164,6 +164,34 @@ class RouteEnv(Environment):
         cost = jnp.sum(risk.sum(axis=0) * discount)
         return -cost - p.delta * (~jnp.all(arrived))
 
+    def guard_value_bound(self, state: RouteState, x: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """An upper bound on the best guards' utility, and whether it is that maximum.
+
+        Robot ``i`` guarding one zone of its choice (``guard_mask``) while every teammate
+        guards all the zones it may at once is a relaxation (a guard only multiplies a zone's
+        cost by a factor, counted here at most 1); the least of these over ``i`` is the bound.
+        When at most one robot has two zones or more to choose from, everyone else guards its
+        one zone (never worse than none), so enumerating that robot's guards alone (through
+        ``utility``, as the exact solver does) gives the maximum."""
+        p = self.params
+        arrived = self.arrived(state)
+        total = jnp.sum(zone_risk(state.pos, p.zones) * (~arrived)[:, None], axis=0)  # [m]
+        may = self.guard_mask(state, x)[:, 1:]
+        n_opt = jnp.sum(may, axis=1)
+        g = jnp.where(may, jnp.minimum(self.guard_factor(state, x), 1.0)[:, None], 1.0)
+        # others[i, z]: zone z's discount by every teammate of i guarding all it may
+        eye = jnp.eye(self.n_robots, dtype=bool)[:, :, None]
+        others = jnp.prod(jnp.where(eye, 1.0, g[None]), axis=1)
+        gain = jnp.max(jnp.where(may, total * others * (1.0 - g), 0.0), axis=1)
+        relaxed = jnp.min(gain - jnp.sum(total * others, axis=1)) - p.delta * (~jnp.all(arrived))
+        relaxed += 1e-5 * jnp.maximum(1.0, jnp.abs(relaxed))  # rounding must not cut below
+        chooser = jnp.argmax(n_opt)
+        y0 = jnp.where(n_opt == 1, jnp.argmax(may, axis=1) + 1, 0)
+        ys = jax.vmap(lambda j: y0.at[chooser].set(j))(jnp.arange(self.n_guards))
+        best = jnp.max(jax.vmap(lambda y: self.utility(state, x, y))(ys))
+        exact = jnp.sum(n_opt >= 2) <= 1
+        return jnp.where(exact, best, relaxed), exact
+
     def truncated(self, state: RouteState) -> jax.Array:
         return state.t >= self.params.max_steps
 
