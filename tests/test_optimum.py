@@ -524,6 +524,27 @@ def test_guard_value_bound_cases_are_both_exact_and_not(cases):
     assert np.any(bound[~exact] > best[~exact] + 1e-3)
 
 
+class _SkewedGraph(RelevantGuardsGraph):
+    """A graph whose utility has a term of its own (robot 0 pays for its node's index)."""
+
+    def utility(self, state, x, y):
+        return super().utility(state, x, y) - 0.5 * state.node[0]
+
+
+def test_guard_value_bound_steps_aside_for_a_utility_of_its_own():
+    """A subclass with its own utility gets no bound (the DP then evaluates every pair)."""
+    route = make_route(**TINY_ROUTE)
+    graph = bicl.make("graph/dense_3_10/1")
+    for plain, skewed in [
+        (DominantGuardsRoute(params=route.params), _Skewed(params=route.params)),
+        (graph, _SkewedGraph(params=graph.params)),
+    ]:
+        s = plain.reset(jax.random.PRNGKey(0))
+        x = plain.naive_moves(s, jnp.asarray(0))
+        assert plain.guard_value_bound(s, x) is not None
+        assert skewed.guard_value_bound(s, x) is None
+
+
 class _NoBoundRoute(DominantGuardsRoute):
     """The pruned route without its guard-value bound: the DP evaluates every pair."""
 

@@ -279,12 +279,16 @@ class GraphEnv(Environment):
 
         return ExactSpace(np.arange(n_nodes), cand, ok, make_state, local_index, "every valid move")
 
-    def guard_value_bound(self, state: GraphState, x: jax.Array) -> tuple[jax.Array, jax.Array]:
+    def guard_value_bound(
+        self, state: GraphState, x: jax.Array
+    ) -> tuple[jax.Array, jax.Array] | None:
         """Every robot's edge discounted by every teammate that could guard it from its new
         node, as if each could guard all of them at once: an upper bound on the best guards'
         utility (a guard only ever multiplies a cost by ``alpha_star <= 1``). It is the maximum
         when no robot can guard two different edges that others traverse, since each then
-        guards its one such edge."""
+        guards its one such edge. None (no bound) for a subclass with a utility of its own."""
+        if type(self).utility is not GraphEnv.utility:
+            return None
         p, n = self.params, self.n_robots
         new = self.effective_moves(state, x)
         moving = (new != state.node) & ~self.arrived(state)

@@ -164,7 +164,9 @@ class RouteEnv(Environment):
         cost = jnp.sum(risk.sum(axis=0) * discount)
         return -cost - p.delta * (~jnp.all(arrived))
 
-    def guard_value_bound(self, state: RouteState, x: jax.Array) -> tuple[jax.Array, jax.Array]:
+    def guard_value_bound(
+        self, state: RouteState, x: jax.Array
+    ) -> tuple[jax.Array, jax.Array] | None:
         """An upper bound on the best guards' utility, and whether it is that maximum.
 
         Robot ``i`` guarding one zone of its choice (``guard_mask``) while every teammate
@@ -172,7 +174,10 @@ class RouteEnv(Environment):
         cost by a factor, counted here at most 1); the least of these over ``i`` is the bound.
         When at most one robot has two zones or more to choose from, everyone else guards its
         one zone (never worse than none), so enumerating that robot's guards alone (through
-        ``utility``, as the exact solver does) gives the maximum."""
+        ``utility``, as the exact solver does) gives the maximum. None (no bound) for a
+        subclass with a utility of its own, which this bound knows nothing of."""
+        if type(self).utility is not RouteEnv.utility:
+            return None
         p = self.params
         arrived = self.arrived(state)
         total = jnp.sum(zone_risk(state.pos, p.zones) * (~arrived)[:, None], axis=0)  # [m]
