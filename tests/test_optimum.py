@@ -437,6 +437,14 @@ def test_bucketing_by_option_count_keeps_the_value(monkeypatch):
         assert bucketed.n_evals < plain.n_evals
 
 
+def _bound_against_exact(env, benv, states, xs):
+    """``env``'s exact best guards' utility on a batch (its own enumeration), and ``benv``'s
+    ``guard_value_bound`` and exact flag there."""
+    best = jax.vmap(lambda s, x: bicl.solve_guards(env, s, x, return_value=True)[1])(states, xs)
+    bound, exact = jax.vmap(benv.guard_value_bound)(states, xs)
+    return np.asarray(best), np.asarray(bound), np.asarray(exact)
+
+
 def _graph_bound_cases(name, seed, alpha):
     """The graph's exact best guards' utility (the task's own enumeration, unpruned), its
     ``guard_value_bound`` and exact flag on 256 states, mostly crowded on three nodes."""
@@ -450,9 +458,7 @@ def _graph_bound_cases(name, seed, alpha):
     states = env.reset(jax.random.PRNGKey(0)).replace(node=jnp.asarray(nodes, jnp.int32))
     states = states.replace(t=jnp.zeros(256, jnp.int32))
     xs = jnp.asarray(moves, jnp.int32)
-    best = jax.vmap(lambda s, x: bicl.solve_guards(env, s, x, return_value=True)[1])(states, xs)
-    bound, exact = jax.vmap(env.guard_value_bound)(states, xs)
-    return np.asarray(best), np.asarray(bound), np.asarray(exact)
+    return _bound_against_exact(env, env, states, xs)
 
 
 def _route_bound_cases(name, seed, beta, pruned):
@@ -473,9 +479,7 @@ def _route_bound_cases(name, seed, beta, pruned):
         pos=jnp.asarray(pos, jnp.float32), t=jnp.zeros(256, jnp.int32)
     )
     xs = jnp.asarray(xs, jnp.float32)
-    best = jax.vmap(lambda s, x: bicl.solve_guards(env, s, x, return_value=True)[1])(states, xs)
-    bound, exact = jax.vmap(benv.guard_value_bound)(states, xs)
-    return np.asarray(best), np.asarray(bound), np.asarray(exact)
+    return _bound_against_exact(env, benv, states, xs)
 
 
 @settings(max_examples=6, deadline=None, suppress_health_check=[HealthCheck.too_slow])
