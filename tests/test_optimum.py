@@ -591,6 +591,28 @@ def test_bounded_lazy_evaluation_equals_evaluating_every_pair(monkeypatch, name,
         assert lazy.terminated  # a real crossing, not the stay-put optimum
 
 
+def test_bounded_dp_in_small_blocks_equals_one_block(monkeypatch):
+    """The backups and the lazy evaluations run in blocks of pairs to bound memory: backups in
+    blocks of 97 pairs (across state boundaries) and lazy evaluations in blocks of 3 (this
+    instance's backups make up to 15 bounds exact at once) give the tables, plan and
+    evaluation count of blocks larger than the instance."""
+    import bicl.optimum as opt
+
+    monkeypatch.setattr(opt, "_BUCKET_FROM", 0)  # the per-k path, where the bound is used
+    env = bicl.make("graph/dense_3_10/1")
+    one, one_tables = opt.optimum_with_values(env)
+    monkeypatch.setattr(opt, "_BACKUP_CHUNK", 97)
+    monkeypatch.setattr(opt, "_RESOLVE_CHUNK", 3)
+    small, small_tables = opt.optimum_with_values(env)
+    assert one.n_pairs > 50 * 97  # the small blocks really do split it
+    assert small.team_return == one.team_return and small.n_evals == one.n_evals
+    np.testing.assert_array_equal(small.moves, one.moves)
+    np.testing.assert_array_equal(small.guards, one.guards)
+    assert len(small_tables.values) == len(one_tables.values)
+    for a, b in zip(small_tables.values, one_tables.values, strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
 def test_task_without_exact_space_has_no_optimum():
     from pathlib import Path
 

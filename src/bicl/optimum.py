@@ -63,6 +63,7 @@ _EVAL_ELEMS = 1 << 21  # pairs x guard combinations per call (bounds the solver'
 _BUCKET_FROM = 50_000_000  # utility evaluations above which pairs are bucketed by option count
 _MASK_CHUNK = 1 << 19  # dense state x joint-move mask entries built at a time
 _BACKUP_CHUNK = 1 << 22  # pairs per backup chunk (bounds temporary memory)
+_RESOLVE_CHUNK = 1 << 22  # pairs gathered at a time when a backup makes bounds exact
 
 
 @dataclasses.dataclass(frozen=True)
@@ -432,11 +433,15 @@ def _solve(
     def resolve(where):
         """Lazy: make the rewards at pair indices ``where`` exact, counting the evaluations."""
         nonlocal n_evals
-        sid = np.searchsorted(offsets, where, side="right") - 1
-        st = states[sid].astype(np.int32)
-        xs = space.move_cand[st, slots[slot_of[where]]]
-        n_evals += evaluate(where, st, xs)
-        exact[where] = True
+        # in blocks: a backup can open 1e7+ pairs, whose states and moves would otherwise be
+        # gathered at once (gigabytes on route/N5_M4)
+        for lo in range(0, len(where), _RESOLVE_CHUNK):
+            w = where[lo : lo + _RESOLVE_CHUNK]
+            sid = np.searchsorted(offsets, w, side="right") - 1
+            st = states[sid].astype(np.int32)
+            xs = space.move_cand[st, slots[slot_of[w]]]
+            n_evals += evaluate(w, st, xs)
+            exact[w] = True
 
     if lazy:
         n_evals = 0  # counted as the backups resolve pairs
