@@ -434,12 +434,55 @@ def test_explore_holds_the_planned_velocities():
     assert learner.episodic and not plain.episodic
 
 
+def test_team_hold_is_one_plan_shared_by_every_robot():
+    """``hold_team``: at every step each robot holds exactly when the single-robot plan of
+    the same key does, at its value, while the per-robot plans differ between robots."""
+    n, hold_steps, steps = 5, 6, 30
+    keys = jax.random.split(jax.random.PRNGKey(7), 50)
+
+    def plans(team, m):
+        f = lambda k: jax.vmap(lambda t: hold_plan(k, t, m, hold_steps, 0.4, team))(  # noqa: E731
+            jnp.arange(steps)
+        )
+        return (np.asarray(a) for a in jax.vmap(f)(keys))  # [episodes, steps, m]
+
+    held, value = plans(True, n)
+    held1, value1 = plans(False, 1)
+    np.testing.assert_array_equal(held, np.repeat(held1, n, axis=2))
+    np.testing.assert_array_equal(value, np.repeat(value1, n, axis=2))
+    assert 0.2 < held.mean() < 0.6
+    own_held, own_value = plans(False, n)
+    assert np.any(own_value[..., 0] != own_value[..., 1])  # per robot: not one plan
+    assert np.any(own_held[..., 0] != own_held[..., 1])
+
+
+def test_explore_with_team_hold_moves_the_held_team_together():
+    """Where the team's block is held every robot explores at the one held velocity; elsewhere
+    the draw is the plain one with the same key."""
+    env, learner = _learner(hold_prob=0.6, hold_steps=4, hold_team=True)
+    _, plain = _learner()
+    ds = learner.init(jax.random.PRNGKey(0))
+    s = env.reset(jax.random.PRNGKey(0))
+    k, ek = jax.random.PRNGKey(4), jax.random.PRNGKey(5)
+    episode = jnp.asarray(0, jnp.int32)
+    n_held = 0
+    for t in range(12):
+        _, u = learner.explore(ds, s, k, episode, (ek, jnp.asarray(t)))
+        _, u0 = plain.explore(ds, s, k, episode)
+        held, value = (np.asarray(a) for a in hold_plan(ek, jnp.asarray(t), 1, 4, 0.6))
+        want = np.asarray(value[0]) if held[0] else np.asarray(u0[:, 0])
+        np.testing.assert_allclose(np.asarray(u[:, 0]), np.broadcast_to(want, (env.n_robots,)))
+        n_held += int(held[0])
+    assert 0 < n_held < 12
+
+
 @pytest.mark.parametrize(
     ("cfg", "name"),
     [
         ({"hold_prob": -0.1}, "hold_prob"),
         ({"hold_prob": 1.5}, "hold_prob"),
         ({"hold_steps": 0}, "hold_steps"),
+        ({"hold_team": True}, "hold_team"),
     ],
 )
 def test_hold_settings_are_checked(cfg, name):

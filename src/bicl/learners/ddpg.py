@@ -95,7 +95,7 @@ class VelocityCodec:
         return (self.v_max * u[:, 0], action[1]), u
 
 
-def hold_plan(key: jax.Array, t: jax.Array, n: int, hold_steps: int, prob):
+def hold_plan(key: jax.Array, t: jax.Array, n: int, hold_steps: int, prob, team: bool = False):
     """Temporally extended exploration for one episode (see ``DDPGConfig.hold_prob``): at step
     ``t`` of the episode whose key is ``key``, which of the ``n`` robots hold a velocity
     (bool [n]) and which (unit velocities [n], uniform on [-1, 1]).
@@ -103,7 +103,11 @@ def hold_plan(key: jax.Array, t: jax.Array, n: int, hold_steps: int, prob):
     Each robot's episode is cut into blocks of a length drawn per robot from 1..hold_steps,
     starting at a random phase; a block is held with probability ``prob`` and then keeps one
     uniform draw for every step in it. Everything derives from ``key`` and ``t``, so the
-    collection loop only carries one key per episode."""
+    collection loop only carries one key per episode. ``team``: one plan for the whole team
+    (the single-robot plan of ``key``, shared by all ``n``)."""
+    if team:
+        held, value = hold_plan(key, t, 1, hold_steps, prob)
+        return jnp.broadcast_to(held, (n,)), jnp.broadcast_to(value, (n,))
     k_len, k_off, k_blk = jax.random.split(key, 3)
     length = jax.random.randint(k_len, (n,), 1, hold_steps + 1)
     offset = jax.random.randint(k_off, (n,), 0, length)
@@ -179,6 +183,11 @@ class DDPGConfig:
     # draws rarely string one together. 0 = off; Bi-CL's velocity upper level only
     hold_prob: float = struct.field(pytree_node=False, default=0.0)
     hold_steps: int = struct.field(pytree_node=False, default=4)
+    # held exploration for the whole team at once: one block plan and one velocity shared by
+    # every robot. A team standing at the start is an equilibrium that no robot, nor any
+    # group short of the whole team, gains by leaving (docs/quality.md); independent draws
+    # almost never carry every robot across together
+    hold_team: bool = struct.field(pytree_node=False, default=False)
     # which actor the greedy policy (evaluation, the deployed team) runs: "target", the
     # Polyak average of the online actor (rate tau) that the TD targets use; "average", a
     # slower Polyak average (rate average_tau) kept for the greedy policy alone; or "online".
@@ -254,6 +263,8 @@ class DDPG:
             raise ValueError(f"ddpg.hold_prob must be in [0, 1], got {cfg.hold_prob}")
         if cfg.hold_steps < 1:
             raise ValueError(f"ddpg.hold_steps must be >= 1, got {cfg.hold_steps}")
+        if cfg.hold_team and cfg.hold_prob == 0:
+            raise ValueError("ddpg.hold_team needs ddpg.hold_prob > 0 (no block is held at 0)")
         if cfg.hold_prob > 0 and not hasattr(codec, "hold"):
             raise ValueError("ddpg.hold_prob needs velocity-only actions (Bi-CL's upper level)")
 
@@ -309,7 +320,9 @@ class DDPG:
             return action, feats
         ep_key, t = context
         prob = self.cfg.hold_prob * noise / max(self.cfg.noise_start, 1e-8)
-        held, value = hold_plan(ep_key, t, self.env.n_robots, self.cfg.hold_steps, prob)
+        held, value = hold_plan(
+            ep_key, t, self.env.n_robots, self.cfg.hold_steps, prob, self.cfg.hold_team
+        )
         return self.codec.hold(action, feats, held, value)
 
     def greedy(self, ds: DDPGState, state):
