@@ -539,3 +539,41 @@ def test_shaping_counts_the_potential_as_zero_at_a_terminal_state():
     assert live == pytest.approx(0.9 * phi([12.0, 7.0]) - phi([10.0, 4.0]), rel=1e-6)
     ended = float(shaping(env, s, s2, jnp.asarray(True), 0.9))
     assert ended == pytest.approx(-phi([10.0, 4.0]), rel=1e-6)
+
+
+def _gain_over_standing(env, k: int, speed: float, gamma: float = 0.995) -> float:
+    """Discounted (unshaped) return of the first ``k`` robots driving at ``speed`` with the
+    exact optimal guards while the rest stand at the start, minus that of the whole team
+    standing there, both over 2000 steps (the time limit lifted; the rest is below 0.01)."""
+    from bicl.solvers.lower_level import solve_guards
+
+    env = env.replace(params=env.params.replace(max_steps=10**6))
+
+    @jax.jit
+    def ret(x):
+        def body(carry, t):
+            s, total, over = carry
+            out = step(env, s, x, solve_guards(env, s, x))
+            total = total + jnp.where(over, 0.0, gamma**t * out.reward)
+            return (out.next_state, total, over | out.terminated), None
+
+        s0 = env.reset(jax.random.PRNGKey(0))
+        (_, total, _), _ = jax.lax.scan(body, (s0, 0.0, False), jnp.arange(2000.0))
+        return total
+
+    n = env.n_robots
+    return float(ret(jnp.where(jnp.arange(n) < k, speed, 0.0)) - ret(jnp.zeros(n)))
+
+
+@pytest.mark.parametrize("name", ["route/N3_M3", "route/N4_M4", "route/N5_M4"])
+def test_a_team_standing_at_the_start_is_an_equilibrium_short_of_the_whole_team(name):
+    """Against a team standing at the start, any group of robots short of the whole team that
+    drives through the zones (at 1, 2 or 3, best guards) loses; only the whole team gains by
+    going (docs/quality.md: why seeds can stand). Potential shaping leaves these differences
+    unchanged (the test above)."""
+    env = bicl.make(name)
+    n = env.n_robots
+    for speed in (1.0, 2.0, 3.0):
+        gains = [_gain_over_standing(env, k, speed) for k in range(1, n + 1)]
+        assert max(gains[:-1]) < -5.0
+        assert gains[-1] > 30.0
