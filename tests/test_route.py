@@ -541,15 +541,17 @@ def test_shaping_counts_the_potential_as_zero_at_a_terminal_state():
     assert ended == pytest.approx(-phi([10.0, 4.0]), rel=1e-6)
 
 
-def _gain_over_standing(env, k: int, speed: float, gamma: float = 0.995) -> float:
-    """Discounted (unshaped) return of the first ``k`` robots driving at ``speed`` with the
-    exact optimal guards while the rest stand at the start, minus that of the whole team
-    standing there, both over 2000 steps (the time limit lifted; the rest is below 0.01)."""
+def _gains_over_standing(env, speed: float, gamma: float = 0.995) -> list[float]:
+    """For k = 1..n: the discounted (unshaped) return of the first ``k`` robots driving at
+    ``speed`` with the exact optimal guards while the rest stand at the start, minus that of
+    the whole team standing there; both over 2000 steps (the time limit lifted; the rest of
+    either return is below 0.01)."""
     from bicl.solvers.lower_level import solve_guards
 
     env = env.replace(params=env.params.replace(max_steps=10**6))
 
     @jax.jit
+    @jax.vmap
     def ret(x):
         def body(carry, t):
             s, total, over = carry
@@ -562,7 +564,9 @@ def _gain_over_standing(env, k: int, speed: float, gamma: float = 0.995) -> floa
         return total
 
     n = env.n_robots
-    return float(ret(jnp.where(jnp.arange(n) < k, speed, 0.0)) - ret(jnp.zeros(n)))
+    xs = jnp.where(jnp.arange(n)[None, :] < jnp.arange(n + 1)[:, None], speed, 0.0)
+    r = np.asarray(ret(xs), np.float64)  # r[0]: everyone standing
+    return list(r[1:] - r[0])
 
 
 @pytest.mark.parametrize("name", ["route/N3_M3", "route/N4_M4", "route/N5_M4"])
@@ -574,6 +578,6 @@ def test_a_team_standing_at_the_start_is_an_equilibrium_short_of_the_whole_team(
     env = bicl.make(name)
     n = env.n_robots
     for speed in (1.0, 2.0, 3.0):
-        gains = [_gain_over_standing(env, k, speed) for k in range(1, n + 1)]
-        assert max(gains[:-1]) < -5.0
+        gains = _gains_over_standing(env, speed)
+        assert len(gains) == n and max(gains[:-1]) < -5.0
         assert gains[-1] > 30.0
