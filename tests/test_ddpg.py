@@ -482,12 +482,26 @@ def test_explore_with_team_hold_moves_the_held_team_together():
         ({"hold_prob": -0.1}, "hold_prob"),
         ({"hold_prob": 1.5}, "hold_prob"),
         ({"hold_steps": 0}, "hold_steps"),
-        ({"hold_team": True}, "hold_team"),
     ],
 )
 def test_hold_settings_are_checked(cfg, name):
     with pytest.raises(ValueError, match=name):
         _learner(**cfg)
+
+
+def test_team_hold_at_hold_prob_zero_explores_as_without_holding():
+    """``hold_prob=0`` turns holding off whatever ``hold_team`` says: no episode context is
+    asked for and the exploratory velocities are the plain learner's, key for key."""
+    env, off = _learner(hold_prob=0.0, hold_team=True)
+    _, plain = _learner()
+    assert not off.episodic and not plain.episodic
+    ds = off.init(jax.random.PRNGKey(0))
+    s = env.reset(jax.random.PRNGKey(0))
+    for i in range(5):
+        k = jax.random.PRNGKey(10 + i)
+        _, u = off.explore(ds, s, k, jnp.asarray(0, jnp.int32))
+        _, u0 = plain.explore(ds, s, k, jnp.asarray(0, jnp.int32))
+        np.testing.assert_array_equal(np.asarray(u), np.asarray(u0))
 
 
 @pytest.mark.parametrize("which", ["online", "target"])

@@ -186,7 +186,8 @@ class DDPGConfig:
     # held exploration for the whole team at once: one block plan and one velocity shared by
     # every robot. A team standing at the start is an equilibrium that no robot, nor any
     # group short of the whole team, gains by leaving (docs/quality.md); independent draws
-    # almost never carry every robot across together
+    # almost never carry every robot across together. No effect at hold_prob 0 (nothing is
+    # held), so hold_prob=0 alone turns holding off
     hold_team: bool = struct.field(pytree_node=False, default=False)
     # which actor the greedy policy (evaluation, the deployed team) runs: "target", the
     # Polyak average of the online actor (rate tau) that the TD targets use; "average", a
@@ -263,8 +264,6 @@ class DDPG:
             raise ValueError(f"ddpg.hold_prob must be in [0, 1], got {cfg.hold_prob}")
         if cfg.hold_steps < 1:
             raise ValueError(f"ddpg.hold_steps must be >= 1, got {cfg.hold_steps}")
-        if cfg.hold_team and cfg.hold_prob == 0:
-            raise ValueError("ddpg.hold_team needs ddpg.hold_prob > 0 (no block is held at 0)")
         if cfg.hold_prob > 0 and not hasattr(codec, "hold"):
             raise ValueError("ddpg.hold_prob needs velocity-only actions (Bi-CL's upper level)")
 
