@@ -508,3 +508,74 @@ def test_weighted_qmix_settings_are_checked_and_plain_state_is_unchanged():
     assert all(jax.tree.leaves(same))
     kernel = cw.central["params"]["Dense_0"]["kernel"]
     assert kernel.shape[0] == env.state_dim + env.n_robots * weighted.upper.codec.n_options
+
+
+def test_late_updates_start_at_their_episode_and_keep_the_run_before_it():
+    """``ddpg.late_updates_per_step``: each lock-step step makes ``updates_per_step`` critic
+    updates before ``late_from_episode`` and ``late_updates_per_step`` from it on (counted by
+    the learner); before it the run is bit for bit the run without the setting; in a vmapped
+    block each run follows its own episode count."""
+    from bicl.algos.bicl import BiCLConfig
+    from bicl.learners.ddpg import DDPGConfig
+
+    env = bicl.make("route/N3_M3", max_steps=20)
+    tc = TrainConfig(n_envs=4, batch_size=16, buffer_size=256, warmup=16)
+    hp = HParams(c=10.0)
+
+    def loop_of(**kw):
+        cfg = BiCLConfig(ddpg=DDPGConfig(hidden=(16, 16), updates_per_step=2, **kw))
+        algo = BiCL(env, tc, cfg)
+        return algo, algo._loop(hp)
+
+    plain_algo, plain = loop_of()
+    _, late = loop_of(late_updates_per_step=5, late_from_episode=8)
+    assert late.config.late_extra == 3 and plain.config.late_extra == 0
+    state = plain_algo.init(jax.random.PRNGKey(0), hp)
+
+    def steps(loop, carry, n, vmapped=False):
+        if vmapped:
+            body = jax.jit(jax.vmap(lambda c: loop.masked_body(c, "r"), axis_name="r"))
+        else:
+            body = jax.jit(loop.body)
+        counts = []
+        for _ in range(n):
+            carry = body(carry)
+            counts.append(np.asarray(carry.learner.upper.updates))
+        return carry, np.diff(np.stack(counts), axis=0, prepend=0)
+
+    # episode 4 < 8: the late setting changes nothing, bit for bit
+    early = state.replace(episode=jnp.asarray(4))
+    c_plain, d_plain = steps(plain, plain.init(early, jax.random.PRNGKey(1)), 8)
+    c_late, d_late = steps(late, late.init(early, jax.random.PRNGKey(1)), 8)
+    np.testing.assert_array_equal(d_plain, d_late)
+    assert d_plain.tolist() == [0, 0, 0, 2, 2, 2, 2, 2]  # from the 16th transition on
+    jax.tree.map(np.testing.assert_array_equal, c_plain.learner.upper, c_late.learner.upper)
+    # from episode 8: five updates a step
+    at = state.replace(episode=jnp.asarray(8))
+    c_at, d_at = steps(late, late.init(at, jax.random.PRNGKey(1)), 8)
+    assert d_at.tolist() == [0, 0, 0, 5, 5, 5, 5, 5]
+    assert not np.allclose(
+        np.asarray(jax.tree.leaves(c_at.learner.upper.critic)[0]),
+        np.asarray(jax.tree.leaves(c_plain.learner.upper.critic)[0]),
+    )
+    # a vmapped block of one early and one late run: each as it would be alone
+    both = jax.tree.map(lambda a, b: jnp.stack([a, b]), early, at)
+    carries = jax.vmap(late.init)(both, jnp.stack([jax.random.PRNGKey(1)] * 2))
+    c_both, d_both = steps(late, carries, 8, vmapped=True)
+    np.testing.assert_array_equal(d_both[:, 0], d_late)
+    np.testing.assert_array_equal(d_both[:, 1], d_at)
+    for i, alone in enumerate((c_late, c_at)):
+        jax.tree.map(
+            lambda x, y, i=i: np.testing.assert_allclose(x[i], y, rtol=1e-4, atol=1e-6),
+            c_both.learner.upper, alone.learner.upper,
+        )  # fmt: skip
+
+
+def test_late_updates_setting_is_checked():
+    from bicl.algos.bicl import BiCLConfig
+    from bicl.learners.ddpg import DDPGConfig
+
+    env = bicl.make("route/N3_M3")
+    for kw in ({"late_updates_per_step": -1}, {"late_from_episode": -5}):
+        with pytest.raises(ValueError, match="late_updates_per_step and ddpg.late_from"):
+            BiCL(env, TrainConfig(), BiCLConfig(ddpg=DDPGConfig(**kw)))

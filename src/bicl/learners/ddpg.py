@@ -142,6 +142,12 @@ class DDPGConfig:
     # of saturation, where the critic's gradient cannot move the actor any more
     preact_reg: float = struct.field(pytree_node=False, default=1e-3)
     updates_per_step: int = struct.field(pytree_node=False, default=8)  # when TrainConfig says 0
+    # from episode late_from_episode on, late_updates_per_step updates per lock-step step
+    # instead (0 = one rate throughout): more updates once the team has crossed, where the
+    # curve climbs slowly at the noise floor, without the early overestimate that more
+    # updates from the start feed (docs/quality.md)
+    late_updates_per_step: int = struct.field(pytree_node=False, default=0)
+    late_from_episode: int = struct.field(pytree_node=False, default=3000)
     # TD3's fixes for DDPG (Fujimoto et al. 2018), kept inside the MADDPG structure: two
     # critics whose minimum is the TD target (curbs the overestimation the actors exploit),
     # and actor / target updates every ``policy_delay`` critic updates
@@ -262,6 +268,11 @@ class DDPG:
             raise ValueError("ddpg.grid_points needs one velocity column per robot")
         if not 0.0 <= cfg.hold_prob <= 1.0:
             raise ValueError(f"ddpg.hold_prob must be in [0, 1], got {cfg.hold_prob}")
+        if cfg.late_updates_per_step < 0 or cfg.late_from_episode < 0:
+            raise ValueError(
+                "ddpg.late_updates_per_step and ddpg.late_from_episode must be >= 0, got "
+                f"{cfg.late_updates_per_step} and {cfg.late_from_episode}"
+            )
         if cfg.hold_steps < 1:
             raise ValueError(f"ddpg.hold_steps must be >= 1, got {cfg.hold_steps}")
         if cfg.hold_prob > 0 and not hasattr(codec, "hold"):

@@ -38,6 +38,10 @@ class LoopConfig:
     updates_per_step: int = struct.field(pytree_node=False, default=1)
     bootstrap_truncation: bool = struct.field(pytree_node=False, default=True)
     update_period: int = struct.field(pytree_node=False, default=1)
+    # from the learner's episode ``late_from_episode`` on, ``late_updates_per_step`` updates
+    # per lock-step step instead of ``updates_per_step`` (0 = no change; never fewer)
+    late_updates_per_step: int = struct.field(pytree_node=False, default=0)
+    late_from_episode: int = struct.field(pytree_node=False, default=0)
 
     @classmethod
     def of(cls, train, learner) -> LoopConfig:
@@ -49,7 +53,15 @@ class LoopConfig:
             updates_per_step=train.updates_per_step or learner.cfg.updates_per_step,
             bootstrap_truncation=train.bootstrap_truncation,
             update_period=max(int(learner.update_period), 1),
+            # learners without a late schedule (QMIX) keep one rate throughout
+            late_updates_per_step=getattr(learner.cfg, "late_updates_per_step", 0),
+            late_from_episode=getattr(learner.cfg, "late_from_episode", 0),
         )
+
+    @property
+    def late_extra(self) -> int:
+        """Updates added per lock-step step from ``late_from_episode`` on (0 = none)."""
+        return max(self.late_updates_per_step - self.updates_per_step, 0)
 
 
 @struct.dataclass
@@ -128,8 +140,9 @@ class OffPolicyLoop:
     def cond(self, carry: LoopCarry) -> jax.Array:
         return (carry.t < self.env.max_steps) & ~jnp.all(carry.over)
 
-    def _learn_many(self, st, key):
-        buffer, names, n = self.buffer, self.loss_names, self.config.updates_per_step
+    def _learn_many(self, st, key, n: int | None = None):
+        buffer, names = self.buffer, self.loss_names
+        n = self.config.updates_per_step if n is None else n
         period = self.config.update_period
         period = period if n % period == 0 else 1
         # the storage is read, never written, here: keep it out of the scan carry (and out of
@@ -152,9 +165,12 @@ class OffPolicyLoop:
         (lean, losses), _ = jax.lax.scan(group, (lean, self._zeros()), keys)
         return lean.replace(buffer=storage), losses
 
-    def body(self, carry: LoopCarry, active: jax.Array | None = None) -> LoopCarry:
+    def body(
+        self, carry: LoopCarry, active: jax.Array | None = None, axis_name: str | None = None
+    ) -> LoopCarry:
         """One lock-step env step and its updates; with ``active`` (traced) the replay add is
-        masked by it (see :meth:`masked_body`)."""
+        masked by it (see :meth:`masked_body`); ``axis_name``: the vmapped runs axis, if any
+        (see :meth:`_late`)."""
         env, buffer, cfg = self.env, self.buffer, self.config
         st, s = carry.learner, carry.env_state
         k, k_act, k_learn = jax.random.split(carry.key, 3)
@@ -179,6 +195,9 @@ class OffPolicyLoop:
         lean, losses = jax.lax.cond(
             learned, learn, lambda s_, _: (s_, self._zeros()), st.replace(buffer=None), k_learn
         )
+        if cfg.late_extra:  # its own key, so the step's own updates are as without it
+            k_late = jax.random.fold_in(k_learn, 1)
+            lean, losses = self._late(lean, losses, added, learned, k_late, axis_name)
         return LoopCarry(
             learner=lean.replace(buffer=added),
             env_state=ms.next_state,
@@ -192,6 +211,30 @@ class OffPolicyLoop:
             episode_key=carry.episode_key,
         )
 
+    def _late(self, lean, losses, storage, learned, key, axis_name):
+        """The late schedule's extra updates, after the step's own: from ``late_from_episode``
+        on (the learner's episode count), ``late_extra`` more, and the step's losses become the
+        mean over all of them. Under a vmapped runs axis the branch is taken when any run of
+        the block is late (one predicate, so only one branch is computed) and each run keeps
+        the extra updates only if it is late itself, as it would alone."""
+        cfg, names = self.config, self.loss_names
+        late = learned & (lean.episode >= cfg.late_from_episode)
+        any_late = late
+        if axis_name is not None:
+            any_late = jax.lax.pmax(late.astype(jnp.int32), axis_name) > 0
+
+        def more(lean_, k_):
+            st_l, ls = self._learn_many(lean_.replace(buffer=storage), k_, cfg.late_extra)
+            n, m = cfg.updates_per_step, cfg.late_extra
+            return st_l.replace(buffer=None), {
+                k: (n * losses[k] + m * ls[k]) / (n + m) for k in names
+            }
+
+        out = jax.lax.cond(any_late, more, lambda s_, _: (s_, losses), lean, key)
+        if axis_name is None:  # any_late is late
+            return out
+        return jax.tree.map(lambda a, b: jnp.where(late, a, b), out, (lean, losses))
+
     def finish(self, carry: LoopCarry) -> tuple[Any, dict]:
         st = carry.learner
         st = st.replace(episode=st.episode + self.config.n_envs)
@@ -202,12 +245,12 @@ class OffPolicyLoop:
         )
         return st, metrics
 
-    def masked_body(self, carry: LoopCarry) -> LoopCarry:
+    def masked_body(self, carry: LoopCarry, axis_name: str | None = None) -> LoopCarry:
         """:meth:`body` for a run of a runs-vmapped block whose iteration may already be over:
         then everything stays as it was (the replay storage by a masked add, the rest, all
         small, by a select), so the run ends exactly where it would have ended alone."""
         active = self.cond(carry)
-        new = self.body(carry, active)
+        new = self.body(carry, active, axis_name)
         storage = new.learner.buffer
 
         def lean(c: LoopCarry) -> LoopCarry:
@@ -232,4 +275,6 @@ class OffPolicyLoop:
         def cond(c):
             return jax.lax.pmax(self.cond(c).astype(jnp.int32), axis_name) > 0
 
-        return self.finish(jax.lax.while_loop(cond, self.masked_body, carry))
+        return self.finish(
+            jax.lax.while_loop(cond, lambda c: self.masked_body(c, axis_name), carry)
+        )
