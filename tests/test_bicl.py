@@ -15,6 +15,7 @@ import bicl
 from bicl.algos.base import HParams, TrainConfig
 from bicl.algos.bicl import BiCL
 from bicl.envs.route import RouteState
+from bicl.errors import InvalidParamError
 from bicl.learners.imitation import Imitation, ImitationConfig
 from bicl.networks import QMixer
 from bicl.training.trainer import init_runs, make_chunk, stack_hparams
@@ -81,7 +82,7 @@ def test_penalty_uses_schedule_and_eta(route_algo):
 def test_imitation_loss_decreases_on_fixed_batch():
     env = bicl.make("route/N3_M3")
     eta = Imitation(env, ImitationConfig())
-    st = eta.init(jax.random.PRNGKey(0))
+    st = eta
     states, xs = _random_route_states(env, jax.random.PRNGKey(3), 256)
     y_star = jax.vmap(lambda s, x: bicl.solve_guards(env, s, x))(states, xs)
     valid = jnp.ones((256,), bool)
@@ -100,7 +101,7 @@ def test_quadratic_imitation_loss_is_paper_form():
     """loss="quadratic" is E||e(y*) - e(yhat)||^2 = 2 (1 - p(y*)), averaged."""
     env = bicl.make("route/N3_M3")
     eta = Imitation(env, ImitationConfig(loss="quadratic"))
-    st = eta.init(jax.random.PRNGKey(0))
+    st = eta
     states, xs = _random_route_states(env, jax.random.PRNGKey(4), 8)
     y_star = jax.vmap(lambda s, x: bicl.solve_guards(env, s, x))(states, xs)
     probs = jax.vmap(lambda s, x: eta.probs(st.params, s, x))(states, xs)
@@ -228,7 +229,7 @@ def test_graph_upper_level_cuts_windows_at_exploration_by_default():
     env = bicl.make("graph/dense_3_5/0")
     algo = BiCL(env, TrainConfig())
     assert algo.upper.cfg.cut_at_exploration and algo.upper.cfg.n_step == 5
-    tr = algo._template(algo.upper.init(jax.random.PRNGKey(0)))
+    tr = algo._template(algo.upper)
     seq = jax.tree.map(lambda x: jnp.stack([x] * 4)[None], tr)
     flags = jnp.asarray([[False, True, True, False]])
     got = algo.buffer.cut(seq.replace(extra=seq.extra.replace(explored=flags)))
@@ -281,7 +282,7 @@ def test_route_qmix_upper_level_moves_on_integer_speeds():
     )
     s = env.reset(jax.random.PRNGKey(0))
     assert bool(jnp.all(codec.mask(env, s))) and codec.mask(env, s).shape == (3, 7)
-    us = algo.upper.init(jax.random.PRNGKey(0))
+    us = algo.upper
     keys = jax.random.split(jax.random.PRNGKey(1), 2000)
     (x, y), _ = jax.vmap(lambda k: algo.upper.explore(us, s, k, jnp.zeros((), jnp.int32)))(keys)
     assert y is None
@@ -321,7 +322,7 @@ def _team_explorer(team_explore):
         hidden=(16,), mixer_embed=8, cut_at_exploration=True, team_explore=team_explore
     )
     upper = BiCL(env, TrainConfig(), BiCLConfig(qmix=qmix)).upper
-    return env, upper, upper.init(jax.random.PRNGKey(0))
+    return env, upper, upper
 
 
 def _explored_options(upper, qs, state, episode, draws=4000):
@@ -501,7 +502,7 @@ def test_weighted_qmix_settings_are_checked_and_plain_state_is_unchanged():
         jax.random.PRNGKey(0)
     )
     weighted = BiCL(env, TrainConfig(), BiCLConfig(qmix=QMIXConfig(weighting="central")))
-    cw = weighted.upper.init(jax.random.PRNGKey(0))
+    cw = weighted.upper
     assert plain.central is None and cw.central is not None
     # the agents and the mixer start as plain QMIX's do; the central Q* sees state + options
     same = jax.tree.map(lambda a, b: np.array_equal(a, b), plain.params, cw.params)
@@ -579,3 +580,13 @@ def test_late_updates_setting_is_checked():
     for kw in ({"late_updates_per_step": -1}, {"late_from_episode": -5}):
         with pytest.raises(ValueError, match="late_updates_per_step and ddpg.late_from"):
             BiCL(env, TrainConfig(), BiCLConfig(ddpg=DDPGConfig(**kw)))
+    # a late rate below the run's own would take updates away: refused, naming both rates
+    late = BiCLConfig(ddpg=DDPGConfig(updates_per_step=16, late_updates_per_step=8))
+    with pytest.raises(InvalidParamError, match=r"late_updates_per_step \(8\).*\(16\)"):
+        BiCL(env, TrainConfig(), late)
+    with pytest.raises(InvalidParamError, match=r"\(20\).*\(32\)"):
+        ddpg = DDPGConfig(late_updates_per_step=20)
+        BiCL(env, TrainConfig(updates_per_step=32), BiCLConfig(ddpg=ddpg))
+    # equal to the run's rate: allowed (adds nothing)
+    same = BiCLConfig(ddpg=DDPGConfig(updates_per_step=16, late_updates_per_step=16))
+    BiCL(env, TrainConfig(), same)

@@ -107,6 +107,7 @@ class BiCL(Algorithm):
             self.upper_losses = ("td_loss", "central_loss") if self.upper.weighted else ("td_loss",)
         self.eta = Imitation(env, self.cfg.imitation)
         self.buffer = replay_for(train, self.upper.cfg.n_step, self.upper.window_cut())
+        LoopConfig.of(train, self.upper)  # the schedule's checks, before anything is built
 
     # -- state ----------------------------------------------------------------------------
     def _template(self, upper) -> Transition:

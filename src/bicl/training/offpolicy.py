@@ -19,6 +19,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from bicl.envs.protocol import Environment, episode_over
+from bicl.errors import InvalidParamError
 from bicl.transition import Transition, masked_step, record
 
 
@@ -46,15 +47,23 @@ class LoopConfig:
     @classmethod
     def of(cls, train, learner) -> LoopConfig:
         """The loop of a ``TrainConfig`` for a learner with ``cfg.updates_per_step`` (used when
-        the TrainConfig says 0) and ``update_period``."""
+        the TrainConfig says 0) and ``update_period``; a late rate below the run's own rate
+        is refused (the schedule only ever adds updates)."""
+        n = train.updates_per_step or learner.cfg.updates_per_step
+        late = getattr(learner.cfg, "late_updates_per_step", 0)
+        if 0 < late < n:
+            raise InvalidParamError(
+                f"ddpg.late_updates_per_step ({late}) must be 0 (off) or at least the run's "
+                f"updates per step ({n})"
+            )
         return cls(
             n_envs=train.n_envs,
             gamma=train.gamma,
-            updates_per_step=train.updates_per_step or learner.cfg.updates_per_step,
+            updates_per_step=n,
             bootstrap_truncation=train.bootstrap_truncation,
             update_period=max(int(learner.update_period), 1),
             # learners without a late schedule (QMIX) keep one rate throughout
-            late_updates_per_step=getattr(learner.cfg, "late_updates_per_step", 0),
+            late_updates_per_step=late,
             late_from_episode=getattr(learner.cfg, "late_from_episode", 0),
         )
 
