@@ -194,6 +194,29 @@ def test_train_bench_drivers_do_the_same_work():
         np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-4, atol=1e-5)
 
 
+def test_step_flops_count_the_late_schedule_once_it_has_begun():
+    """Past ``late_from_episode`` a lock-step step makes ``late_updates_per_step`` updates, and
+    the bench's FLOPs per step count them; before it, the run's own rate."""
+    from bicl.algos.base import HParams, TrainConfig
+    from bicl.algos.bicl import BiCL, BiCLConfig
+    from bicl.bench.train import step_flops
+    from bicl.learners.ddpg import DDPGConfig
+
+    env = bicl.make("route/N3_M3")
+    train = TrainConfig(episodes=16, eval_every=16, warmup=64, batch_size=32)
+    late = DDPGConfig(updates_per_step=2, late_updates_per_step=5, late_from_episode=8)
+    algo = BiCL(env, train, BiCLConfig(ddpg=late))
+    hp = HParams(c=10.0)
+    state = algo.init(jax.random.PRNGKey(0), hp)
+    loop, key = algo._loop(hp), jax.random.PRNGKey(1)
+    before = step_flops(loop, state, key)
+    after = step_flops(loop, state.replace(episode=state.episode + 8), key)
+    assert (before["updates"], after["updates"]) == (2, 5)
+    assert before["update"] > 0 and before["update"] == after["update"]
+    assert before["per_step"] == before["act"] + 2 * before["update"]
+    assert after["per_step"] - before["per_step"] == 3 * before["update"]
+
+
 def test_program_flops_is_the_closed_form_of_a_matmul_and_counts_a_loop_body_once():
     """What ``fraction_of_peak`` rests on: cost analysis of a straight-line matmul is 2 m k n,
     and of a scan of 4 such matmuls only one (why the bench counts straight-line programs)."""

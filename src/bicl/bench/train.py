@@ -68,6 +68,7 @@ def bench_train(
         # FLOPs (XLA cost analysis of straight-line programs, so no loop is counted once)
         "update_flops": flops["update"],
         "act_flops": flops["act"],
+        "updates_per_step": flops["updates"],
         "steps": steps,
         "achieved_flops_per_s": achieved,
         "matmul_flops_per_s": peak,
@@ -85,7 +86,8 @@ def program_flops(fn, *args) -> float:
 
 def step_flops(loop: OffPolicyLoop, state, key) -> dict:
     """FLOPs of one lock-step step of ``loop`` at ``state`` (past warm-up): ``act`` for every env
-    plus ``updates_per_step`` learner updates, each phase of the update cycle counted once and
+    plus its learner updates (``updates_per_step``, and the late schedule's extra ones once
+    ``state`` is past ``late_from_episode``), each phase of the update cycle counted once and
     averaged. The env step and the replay add (element-wise, well under 1%) are left out."""
     env, cfg = loop.env, loop.config
     n = cfg.n_envs
@@ -106,7 +108,15 @@ def step_flops(loop: OffPolicyLoop, state, key) -> dict:
         states,
         key,
     )
-    return {"update": per_update, "act": act, "per_step": act + cfg.updates_per_step * per_update}
+    updates = cfg.updates_per_step
+    if cfg.late_extra and int(state.episode) >= cfg.late_from_episode:
+        updates += cfg.late_extra
+    return {
+        "update": per_update,
+        "act": act,
+        "updates": updates,
+        "per_step": act + updates * per_update,
+    }
 
 
 def matmul_rate(size: int = 1024, reps: int = 10) -> float:

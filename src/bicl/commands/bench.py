@@ -153,7 +153,7 @@ def _train_rows(r: dict) -> list[tuple[str, str]]:
         ),
         ("ratio (same episodes)", f"{r['ratio']:.2f}x"),
         (
-            "  FLOPs per update / achieved FLOP/s",
+            f"  FLOPs per update ({r['updates_per_step']} a step) / achieved FLOP/s",
             f"{r['update_flops'] / 1e6:.1f} M / {r['achieved_flops_per_s'] / 1e9:.1f} G",
         ),
         (
