@@ -476,12 +476,61 @@ def test_explore_with_team_hold_moves_the_held_team_together():
     assert 0 < n_held < 12
 
 
+def test_hold_when_stuck_holds_only_after_an_iteration_without_an_arrival():
+    """``hold_when_stuck``: while ``stuck`` is False the exploratory velocities are the plain
+    learner's, key for key; once an iteration timed out they are the team hold's, and
+    ``after_iteration`` sets the flag from the iteration's outcome (only with the setting)."""
+    team = {"hold_prob": 0.6, "hold_steps": 4, "hold_team": True}
+    env, gated = _learner(**team, hold_when_stuck=True)
+    _, always = _learner(**team)
+    _, plain = _learner()
+    ds = gated.init(jax.random.PRNGKey(0))
+    assert not bool(ds.stuck) and always.init(jax.random.PRNGKey(0)).stuck is None
+    stuck = gated.after_iteration(ds, jnp.asarray(True))
+    assert bool(stuck.stuck) and not bool(gated.after_iteration(stuck, jnp.asarray(False)).stuck)
+    assert always.after_iteration(ds, jnp.asarray(True)) is ds
+    s = env.reset(jax.random.PRNGKey(0))
+    k, ek = jax.random.PRNGKey(4), jax.random.PRNGKey(5)
+    episode = jnp.asarray(0, jnp.int32)
+    n_held = 0
+    for t in range(12):
+        ctx = (ek, jnp.asarray(t))
+        _, u_free = gated.explore(ds, s, k, episode, ctx)
+        _, u_stuck = gated.explore(stuck, s, k, episode, ctx)
+        _, u0 = plain.explore(ds, s, k, episode)
+        _, u_team = always.explore(ds, s, k, episode, ctx)
+        np.testing.assert_array_equal(np.asarray(u_free), np.asarray(u0))
+        np.testing.assert_array_equal(np.asarray(u_stuck), np.asarray(u_team))
+        n_held += int(np.any(np.asarray(u_team) != np.asarray(u0)))
+    assert 0 < n_held < 12  # the two branches differ on this plan
+
+
+def test_the_loop_marks_an_iteration_stuck_when_every_episode_timed_out():
+    """Bi-CL's loop hands the learner whether all of the iteration's episodes ran to the time
+    limit: all at ``max_steps`` -> stuck; one shorter (an arrival) -> not."""
+    from bicl.algos.base import HParams, TrainConfig
+    from bicl.algos.bicl import BiCL, BiCLConfig
+
+    env = bicl.make("route/N3_M3")
+    cfg = DDPGConfig(hold_prob=0.2, hold_team=True, hold_when_stuck=True)
+    algo = BiCL(env, TrainConfig(n_envs=4), BiCLConfig(ddpg=cfg))
+    hp = HParams(c=10.0)
+    loop = algo._loop(hp)
+    carry = loop.init(algo.init(jax.random.PRNGKey(0), hp), jax.random.PRNGKey(1))
+    full = jnp.full((4,), env.max_steps, jnp.int32)
+    st, _ = loop.finish(carry.replace(length=full))
+    assert bool(st.upper.stuck) and int(st.episode) == 4
+    st, _ = loop.finish(carry.replace(length=full.at[2].set(17)))
+    assert not bool(st.upper.stuck)
+
+
 @pytest.mark.parametrize(
     ("cfg", "name"),
     [
         ({"hold_prob": -0.1}, "hold_prob"),
         ({"hold_prob": 1.5}, "hold_prob"),
         ({"hold_steps": 0}, "hold_steps"),
+        ({"hold_when_stuck": True}, "hold_when_stuck needs"),
     ],
 )
 def test_hold_settings_are_checked(cfg, name):

@@ -195,6 +195,11 @@ class DDPGConfig:
     # almost never carry every robot across together. No effect at hold_prob 0 (nothing is
     # held), so hold_prob=0 alone turns holding off
     hold_team: bool = struct.field(pytree_node=False, default=False)
+    # hold only while the team is stuck: in an iteration right after one whose episodes all
+    # ran to the time limit (no arrival), and not otherwise. A team that stands at the start
+    # then tries moves together until it crosses, and a team that crosses explores as without
+    # holding; needs hold_prob > 0
+    hold_when_stuck: bool = struct.field(pytree_node=False, default=False)
     # which actor the greedy policy (evaluation, the deployed team) runs: "target", the
     # Polyak average of the online actor (rate tau) that the TD targets use; "average", a
     # slower Polyak average (rate average_tau) kept for the greedy policy alone; or "online".
@@ -219,6 +224,9 @@ class DDPGState:
     # the greedy policy's own average of the actor (eval_actor = "average"), else None, so
     # the state (and its checkpoints) are as before for the other settings
     actor_average: Any = None
+    # hold_when_stuck: whether every episode of the last iteration ran to the time limit
+    # (bool []), else None (the state as before for the other settings)
+    stuck: Any = None
 
 
 class DDPG:
@@ -275,6 +283,8 @@ class DDPG:
             )
         if cfg.hold_steps < 1:
             raise ValueError(f"ddpg.hold_steps must be >= 1, got {cfg.hold_steps}")
+        if cfg.hold_when_stuck and cfg.hold_prob <= 0:
+            raise ValueError("ddpg.hold_when_stuck needs ddpg.hold_prob > 0 (nothing to hold)")
         if cfg.hold_prob > 0 and not hasattr(codec, "hold"):
             raise ValueError("ddpg.hold_prob needs velocity-only actions (Bi-CL's upper level)")
 
@@ -300,7 +310,13 @@ class DDPG:
             critic_opt=self.critic_tx.init(critic),
             updates=jnp.zeros((), jnp.int32),
             actor_average=actor if self.cfg.eval_actor == "average" else None,
+            stuck=jnp.zeros((), bool) if self.cfg.hold_when_stuck else None,
         )
+
+    def after_iteration(self, ds: DDPGState, timed_out: jax.Array) -> DDPGState:
+        """The state after a collection iteration; ``timed_out`` (bool []): every episode of
+        it ran to the time limit. Only ``hold_when_stuck`` keeps it."""
+        return ds.replace(stuck=timed_out) if self.cfg.hold_when_stuck else ds
 
     def noise(self, episode: jax.Array) -> jax.Array:
         """Exploration std, decaying linearly over ``noise_decay_episodes``."""
@@ -330,6 +346,8 @@ class DDPG:
             return action, feats
         ep_key, t = context
         prob = self.cfg.hold_prob * noise / max(self.cfg.noise_start, 1e-8)
+        if self.cfg.hold_when_stuck:
+            prob = jnp.where(ds.stuck, prob, 0.0)
         held, value = hold_plan(
             ep_key, t, self.env.n_robots, self.cfg.hold_steps, prob, self.cfg.hold_team
         )

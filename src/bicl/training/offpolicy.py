@@ -107,6 +107,9 @@ class OffPolicyLoop:
         episodic: ``act`` takes a fourth argument, ``(episode key, step)``: one key per
             episode, fixed through it, and the step's index in the episode (for exploration
             that spans several steps, e.g. :func:`bicl.learners.ddpg.hold_plan`).
+        after: ``(state, timed_out) -> state`` at the end of an iteration, ``timed_out``
+            (bool []) saying whether every episode of it ran to the time limit (e.g.
+            :meth:`bicl.learners.ddpg.DDPG.after_iteration`); None = nothing.
     """
 
     def __init__(
@@ -118,10 +121,11 @@ class OffPolicyLoop:
         learn: Callable[[Any, Transition, jax.Array, int | None], tuple[Any, dict]],
         loss_names: tuple[str, ...],
         episodic: bool = False,
+        after: Callable[[Any, jax.Array], Any] | None = None,
     ):
         self.env, self.config, self.buffer = env, config, buffer
         self.act, self.learn, self.loss_names = act, learn, loss_names
-        self.episodic = episodic
+        self.episodic, self.after = episodic, after
 
     def _zeros(self) -> dict:
         return {name: jnp.zeros(()) for name in self.loss_names}
@@ -247,6 +251,8 @@ class OffPolicyLoop:
     def finish(self, carry: LoopCarry) -> tuple[Any, dict]:
         st = carry.learner
         st = st.replace(episode=st.episode + self.config.n_envs)
+        if self.after is not None:
+            st = self.after(st, jnp.all(carry.length >= self.env.max_steps))
         n_upd = jnp.maximum(carry.n_updates, 1)
         metrics = {name: carry.loss_sum[name] / n_upd for name in self.loss_names}
         metrics.update(
