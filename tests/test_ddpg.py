@@ -522,6 +522,15 @@ def test_the_loop_marks_an_iteration_stuck_when_every_episode_timed_out():
     assert bool(st.upper.stuck) and int(st.episode) == 4
     st, _ = loop.finish(carry.replace(length=full.at[2].set(17)))
     assert not bool(st.upper.stuck)
+    # a whole iteration, with updates: the flag survives them and is the iteration's outcome
+    small = TrainConfig(n_envs=4, warmup=32, batch_size=16, updates_per_step=1)
+    algo = BiCL(env, small, BiCLConfig(ddpg=cfg))
+    state = algo.init(jax.random.PRNGKey(0), hp)
+    for i in range(2):
+        state, metrics = jax.jit(algo.iteration)(state, hp, jax.random.PRNGKey(2 + i))
+        timed_out = float(metrics["episode_length"]) == env.max_steps
+        assert bool(state.upper.stuck) == timed_out
+    assert int(state.upper.updates) > 0
 
 
 @pytest.mark.parametrize(

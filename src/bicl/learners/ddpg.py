@@ -497,7 +497,7 @@ class DDPG:
             return jax.tree.map(lambda a, b: jnp.where(move, a, b), new_tree, old_tree)
 
         actor, a_opt = pick(actor, ds.actor), pick(a_opt, ds.actor_opt)
-        new = DDPGState(
+        new = ds.replace(  # fields the update does not touch (``stuck``) are kept
             actor=actor,
             actor_target=pick(soft_update(ds.actor_target, actor, self.cfg.tau), ds.actor_target),
             critic=critic,
