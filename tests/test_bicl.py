@@ -82,7 +82,7 @@ def test_penalty_uses_schedule_and_eta(route_algo):
 def test_imitation_loss_decreases_on_fixed_batch():
     env = bicl.make("route/N3_M3")
     eta = Imitation(env, ImitationConfig())
-    st = eta
+    st = eta.init(jax.random.PRNGKey(0))
     states, xs = _random_route_states(env, jax.random.PRNGKey(3), 256)
     y_star = jax.vmap(lambda s, x: bicl.solve_guards(env, s, x))(states, xs)
     valid = jnp.ones((256,), bool)
@@ -101,7 +101,7 @@ def test_quadratic_imitation_loss_is_paper_form():
     """loss="quadratic" is E||e(y*) - e(yhat)||^2 = 2 (1 - p(y*)), averaged."""
     env = bicl.make("route/N3_M3")
     eta = Imitation(env, ImitationConfig(loss="quadratic"))
-    st = eta
+    st = eta.init(jax.random.PRNGKey(0))
     states, xs = _random_route_states(env, jax.random.PRNGKey(4), 8)
     y_star = jax.vmap(lambda s, x: bicl.solve_guards(env, s, x))(states, xs)
     probs = jax.vmap(lambda s, x: eta.probs(st.params, s, x))(states, xs)
@@ -229,7 +229,7 @@ def test_graph_upper_level_cuts_windows_at_exploration_by_default():
     env = bicl.make("graph/dense_3_5/0")
     algo = BiCL(env, TrainConfig())
     assert algo.upper.cfg.cut_at_exploration and algo.upper.cfg.n_step == 5
-    tr = algo._template(algo.upper)
+    tr = algo._template(algo.upper.init(jax.random.PRNGKey(0)))
     seq = jax.tree.map(lambda x: jnp.stack([x] * 4)[None], tr)
     flags = jnp.asarray([[False, True, True, False]])
     got = algo.buffer.cut(seq.replace(extra=seq.extra.replace(explored=flags)))
@@ -282,7 +282,7 @@ def test_route_qmix_upper_level_moves_on_integer_speeds():
     )
     s = env.reset(jax.random.PRNGKey(0))
     assert bool(jnp.all(codec.mask(env, s))) and codec.mask(env, s).shape == (3, 7)
-    us = algo.upper
+    us = algo.upper.init(jax.random.PRNGKey(0))
     keys = jax.random.split(jax.random.PRNGKey(1), 2000)
     (x, y), _ = jax.vmap(lambda k: algo.upper.explore(us, s, k, jnp.zeros((), jnp.int32)))(keys)
     assert y is None
@@ -322,7 +322,7 @@ def _team_explorer(team_explore):
         hidden=(16,), mixer_embed=8, cut_at_exploration=True, team_explore=team_explore
     )
     upper = BiCL(env, TrainConfig(), BiCLConfig(qmix=qmix)).upper
-    return env, upper, upper
+    return env, upper, upper.init(jax.random.PRNGKey(0))
 
 
 def _explored_options(upper, qs, state, episode, draws=4000):
@@ -502,7 +502,7 @@ def test_weighted_qmix_settings_are_checked_and_plain_state_is_unchanged():
         jax.random.PRNGKey(0)
     )
     weighted = BiCL(env, TrainConfig(), BiCLConfig(qmix=QMIXConfig(weighting="central")))
-    cw = weighted.upper
+    cw = weighted.upper.init(jax.random.PRNGKey(0))
     assert plain.central is None and cw.central is not None
     # the agents and the mixer start as plain QMIX's do; the central Q* sees state + options
     same = jax.tree.map(lambda a, b: np.array_equal(a, b), plain.params, cw.params)
