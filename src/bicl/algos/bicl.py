@@ -167,12 +167,12 @@ class BiCL(Algorithm):
 
         names = self.upper_losses + ("imitation_loss",)
         config = LoopConfig.of(self.train, self.upper)
-        upper_after = getattr(self.upper, "after_iteration", None)
+        after = None
+        if hasattr(self.upper, "after_iteration"):  # the actor-critic's stuck flag
 
-        def after(st, timed_out):
-            return st.replace(upper=upper_after(st.upper, timed_out))
+            def after(st, timed_out):
+                return st.replace(upper=self.upper.after_iteration(st.upper, timed_out))
 
-        after = after if upper_after is not None else None
         return OffPolicyLoop(self.env, config, self.buffer, act, learn, names, episodic, after)
 
     def iteration(self, state: BiCLState, hp: HParams, key: jax.Array, axis_name=None):

@@ -40,7 +40,7 @@ class LoopConfig:
     bootstrap_truncation: bool = struct.field(pytree_node=False, default=True)
     update_period: int = struct.field(pytree_node=False, default=1)
     # from the learner's episode ``late_from_episode`` on, ``late_updates_per_step`` updates
-    # per lock-step step instead of ``updates_per_step`` (0 = no change; never fewer)
+    # per lock-step step instead of ``updates_per_step`` (0 = no change; :meth:`of` refuses fewer)
     late_updates_per_step: int = struct.field(pytree_node=False, default=0)
     late_from_episode: int = struct.field(pytree_node=False, default=0)
 
