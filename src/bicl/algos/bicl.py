@@ -45,7 +45,13 @@ class BiCLConfig:
     and its greedy policy runs a slow Polyak average of the actor (``ddpg.eval_actor =
     "average"``, rate ``ddpg.average_tau = 1e-3 / 3``) kept for the greedy policy alone:
     together they took N5_M4 from 11.1% to 10.0% of the exact optimum and left N3_M3 and
-    N4_M4 level, at about 1.4 times the wall time. The graph upper level's n-step
+    N4_M4 level, at about 1.4 times the wall time. A team that stays at the start for a
+    whole iteration (every episode at the time limit) is tried moving together in the next
+    (``ddpg.hold_when_stuck`` with the team hold, ``hold_prob = 0.2``, ``hold_steps = 10``),
+    so no seed stands where the defaults' rounding made one stand; and from episode 2000 every
+    lock-step step makes 32 updates (``ddpg.late_updates_per_step``,
+    ``ddpg.late_from_episode``), which brings the late climb forward (``docs/quality.md``
+    gives the gaps). The graph upper level's n-step
     windows end at exploratory steps (``qmix.cut_at_exploration``), which at the paper's
     10000 episodes brought the graphs measured much closer to their optima, and it is
     Weighted QMIX with central weights (``qmix.weighting = "central"``, ``qmix.weight_alpha
@@ -59,6 +65,12 @@ class BiCLConfig:
         policy_delay=1,
         eval_actor="average",
         average_tau=1e-3 / 3,
+        hold_prob=0.2,
+        hold_team=True,
+        hold_steps=10,
+        hold_when_stuck=True,
+        late_updates_per_step=32,
+        late_from_episode=2000,
     )
     qmix: QMIXConfig = QMIXConfig(cut_at_exploration=True, weighting="central", weight_alpha=0.05)
     imitation: ImitationConfig = ImitationConfig()

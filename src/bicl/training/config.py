@@ -509,7 +509,17 @@ def plan_config(plan: Plan) -> dict:
 
 #: algorithm settings added after runs were already written, with the value those runs ran
 #: with: a config.json without the key gets this, not the current default
-_ADDED_LATER: dict[tuple[str, str], Any] = {("ddpg", "eval_actor"): "online"}
+_ADDED_LATER: dict[tuple[str, str], Any] = {
+    ("ddpg", "eval_actor"): "online",
+    # Bi-CL's route defaults turned these on later; runs written before the keys existed
+    # ran with them off (DDPGConfig's own values)
+    ("ddpg", "hold_prob"): 0.0,
+    ("ddpg", "hold_team"): False,
+    ("ddpg", "hold_steps"): 4,
+    ("ddpg", "hold_when_stuck"): False,
+    ("ddpg", "late_updates_per_step"): 0,
+    ("ddpg", "late_from_episode"): 3000,
+}
 
 
 def _with_settings_added_later(algo_config: Any) -> Any:
