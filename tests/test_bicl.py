@@ -249,7 +249,9 @@ def test_held_exploration_follows_each_episodes_plan_through_the_loop():
     algo = BiCL(env, TrainConfig(n_envs=4, batch_size=32, buffer_size=512, warmup=64), cfg)
     hp = HParams(c=10.0)
     loop = algo._loop(hp)
-    assert loop.episodic and not BiCL(env, TrainConfig())._loop(hp).episodic
+    assert loop.episodic and BiCL(env, TrainConfig())._loop(hp).episodic  # the defaults hold
+    plain = BiCL(env, TrainConfig(), BiCLConfig(ddpg=DDPGConfig()))  # no holding: no episodes
+    assert not plain._loop(hp).episodic
     carry = loop.init(algo.init(jax.random.PRNGKey(0), hp), jax.random.PRNGKey(1))
     keys = carry.episode_key
     assert len({tuple(k) for k in np.asarray(keys)}) == 4  # one key per episode
