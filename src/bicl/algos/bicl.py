@@ -48,7 +48,8 @@ class BiCLConfig:
     N4_M4 level, at about 1.4 times the wall time. A team that stays at the start for a
     whole iteration (every episode at the time limit) is tried moving together in the next
     (``ddpg.hold_when_stuck`` with the team hold, ``hold_prob = 0.2``, ``hold_steps = 10``),
-    so no seed stands where the defaults' rounding made one stand; and from episode 2000 every
+    which kept every seed crossing on a machine whose rounding left one standing before; and
+    from episode 2000 every
     lock-step step makes 32 updates (``ddpg.late_updates_per_step``,
     ``ddpg.late_from_episode``), which brings the late climb forward (``docs/quality.md``
     gives the gaps). The graph upper level's n-step
