@@ -49,10 +49,10 @@ class BiCLConfig:
     whole iteration (every episode at the time limit) is tried moving together in the next
     (``ddpg.hold_when_stuck`` with the team hold, ``hold_prob = 0.2``, ``hold_steps = 10``),
     which kept every seed crossing on a machine whose rounding left one standing before; and
-    from episode 2000 every
-    lock-step step makes 32 updates (``ddpg.late_updates_per_step``,
-    ``ddpg.late_from_episode``), which brings the late climb forward (``docs/quality.md``
-    gives the gaps). The graph upper level's n-step
+    from episode 1000 every lock-step step makes 32 updates (``ddpg.late_updates_per_step``,
+    ``ddpg.late_from_episode``), which brings the late climb forward: started at 1000 rather
+    than 2000 it took N5_M4 from 10.2% to 9.5% and N4_M4 from 4.9% to 4.4%
+    (``docs/quality.md`` gives the gaps). The graph upper level's n-step
     windows end at exploratory steps (``qmix.cut_at_exploration``), which at the paper's
     10000 episodes brought the graphs measured much closer to their optima, and it is
     Weighted QMIX with central weights (``qmix.weighting = "central"``, ``qmix.weight_alpha
@@ -71,7 +71,7 @@ class BiCLConfig:
         hold_steps=10,
         hold_when_stuck=True,
         late_updates_per_step=32,
-        late_from_episode=2000,
+        late_from_episode=1000,
     )
     qmix: QMIXConfig = QMIXConfig(cut_at_exploration=True, weighting="central", weight_alpha=0.05)
     imitation: ImitationConfig = ImitationConfig()
