@@ -51,8 +51,8 @@ class BiCLConfig:
     which kept every seed crossing on a machine whose rounding left one standing before; and
     from episode 1000 every lock-step step makes 32 updates (``ddpg.late_updates_per_step``,
     ``ddpg.late_from_episode``), which brings the late climb forward: started at 1000 rather
-    than 2000 it took N5_M4 from 10.2% to 9.5% and N4_M4 from 4.9% to 4.4%
-    (``docs/quality.md`` gives the gaps). The graph upper level's n-step
+    than 2000 it gave N4_M4 4.4% (4.9% before), N5_M4 9.5% (10.2%, within the seeds'
+    spread) and N3_M3 3.6% (3.3%) (``docs/quality.md``). The graph upper level's n-step
     windows end at exploratory steps (``qmix.cut_at_exploration``), which at the paper's
     10000 episodes brought the graphs measured much closer to their optima, and it is
     Weighted QMIX with central weights (``qmix.weighting = "central"``, ``qmix.weight_alpha
