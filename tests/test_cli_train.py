@@ -61,6 +61,7 @@ def _one_error_line(capsys) -> str:
         (["--set", "=3"], "--set key must be a parameter name"),
         (["--config", "n_envs"], "--config expects key=value"),
         (["--config", "warp=9"], "unknown --config key"),
+        (["--config", "ddpg.stop_band=1.5"], "stop band must be in [0, 1)"),
         (["--seeds", "0"], "seeds must be >= 1"),
         # a baseline has no c, not even the c = 0 the API still reads as none
         (["--algo", "maddpg", "--c", "5"], "maddpg takes no c (--c)"),

@@ -195,6 +195,64 @@ def test_velocity_margin_rejects_negative_values():
         VelocityCodec(env, -0.1)
 
 
+def _snap(u, b):
+    """The stop band's map on one unit velocity, written out."""
+    if abs(u) <= b:
+        return 0.0
+    return math.copysign((abs(u) - b) / (1.0 - b), u)
+
+
+@given(
+    raw=st.floats(-6.0, 6.0, allow_nan=False),
+    margin=st.sampled_from([0.0, 0.1]),
+    band=st.sampled_from([0.0, 0.05, 0.2, 0.5]),
+)
+def test_stop_band_map_matches_its_closed_form(raw, margin, band):
+    env, _ = _learner()
+    codec = VelocityCodec(env, margin, band)
+    r = jnp.full((env.n_robots, 1), raw, jnp.float32)
+    x, _ = codec.greedy(env, None, r)
+    u = min(1.0, max(-1.0, (1.0 + margin) * math.tanh(raw)))
+    np.testing.assert_allclose(np.asarray(x), 3.0 * _snap(u, band), rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(codec.features(env, None, r, None))[:, 0] * 3.0, x)
+    if band > 0 and abs(u) < band - 1e-4:
+        assert np.all(np.asarray(x) == 0.0)  # an exact stop, not a small speed
+    # the gradient passes straight through the band (and the snap's slope outside it)
+    grad = jax.grad(lambda q: codec.features(env, None, q, None).sum())(r)
+    t = math.tanh(raw)
+    want = 0.0 if abs((1.0 + margin) * t) > 1.0 else (1.0 + margin) * (1 - t * t) / (1 - band)
+    np.testing.assert_allclose(np.asarray(grad)[:, 0], want, rtol=1e-4, atol=1e-6)
+
+
+def test_stop_band_in_exploration_and_holds():
+    env, _ = _learner()
+    n = 4096
+    codec = VelocityCodec(env, 0.0, 0.2)
+    raw = jnp.zeros((n, 1))
+    # uniform draws over the whole range stop exactly with the band's share of the range
+    (x, _), u = codec.explore(env, None, raw, jax.random.PRNGKey(0), 0.0, 1.0)
+    np.testing.assert_array_equal(np.asarray(x), 3.0 * np.asarray(u)[:, 0])
+    assert abs(float(jnp.mean(x == 0.0)) - 0.2) < 0.03
+    assert float(jnp.max(x)) > 2.9 and float(jnp.min(x)) < -2.9  # the whole range stays
+    # Gaussian noise inside the band is an exact stop; without the band it never is
+    (x, _), _ = codec.explore(env, None, raw, jax.random.PRNGKey(1), 0.05, 0.0)
+    (x0, _), _ = VelocityCodec(env).explore(env, None, raw, jax.random.PRNGKey(1), 0.05, 0.0)
+    assert float(jnp.mean(x == 0.0)) > 0.99 and float(jnp.mean(x0 == 0.0)) < 0.01
+    # a held velocity goes through the same snap
+    feats = jnp.full((3, 1), 0.5)
+    held = jnp.array([True, True, False])
+    (xh, _), uh = codec.hold((feats[:, 0] * 3.0, None), feats, held, jnp.array([0.1, -0.6, 0.0]))
+    np.testing.assert_allclose(np.asarray(uh)[:, 0], [0.0, -0.5, 0.5], atol=1e-6)
+    np.testing.assert_allclose(np.asarray(xh), [0.0, -1.5, 1.5], atol=1e-6)
+
+
+@pytest.mark.parametrize("band", [-0.1, 1.0])
+def test_stop_band_rejects_values_outside_zero_one(band):
+    env, _ = _learner()
+    with pytest.raises(ValueError, match="stop band"):
+        VelocityCodec(env, 0.0, band)
+
+
 @pytest.mark.parametrize("critic_time", ["on", "off", "auto"])
 @pytest.mark.parametrize("boot", [True, False])
 def test_critic_time_switch_hides_the_clock(critic_time, boot):

@@ -108,7 +108,7 @@ class BiCL(Algorithm):
         if continuous and kind != "qmix":
             self.upper = DDPG(
                 env,
-                VelocityCodec(env, self.cfg.ddpg.velocity_margin),
+                VelocityCodec(env, self.cfg.ddpg.velocity_margin, self.cfg.ddpg.stop_band),
                 self.cfg.ddpg,
                 train.gamma,
                 train.bootstrap_truncation,

@@ -46,7 +46,11 @@ class MADDPG(OffPolicyBaseline):
             raise BiclError("maddpg needs a task with continuous moves (route); use qmix or mappo")
         cfg = self.cfg
         codec = GumbelGuardCodec(
-            self.env, cfg.gumbel_temperature, cfg.straight_through, cfg.ddpg.velocity_margin
+            self.env,
+            cfg.gumbel_temperature,
+            cfg.straight_through,
+            cfg.ddpg.velocity_margin,
+            cfg.ddpg.stop_band,
         )
         return DDPG(self.env, codec, cfg.ddpg, self.train.gamma, self.train.bootstrap_truncation)
 

@@ -49,10 +49,11 @@ class GumbelGuardCodec:
         temperature: float = 1.0,
         straight_through: bool = True,
         velocity_margin: float = 0.0,
+        stop_band: float = 0.0,
     ):
         if temperature <= 0:
             raise ValueError(f"gumbel temperature must be > 0, got {temperature}")
-        self.velocity = VelocityCodec(env, velocity_margin)
+        self.velocity = VelocityCodec(env, velocity_margin, stop_band)
         self.n_guards = env.n_guards
         self.temperature, self.straight_through = temperature, straight_through
         self.raw_dim = self.velocity.raw_dim + env.n_guards

@@ -46,31 +46,47 @@ class DDPGCodec(Protocol):
 
 
 class VelocityCodec:
-    """Action = velocity ``x = v_max clip((1 + margin) tanh(raw), -1, 1)``; features
+    """Action = velocity ``x = v_max snap(clip((1 + margin) tanh(raw), -1, 1))``; features
     ``x / v_max``; Gaussian exploration mixed with uniform draws over the whole range.
 
     With ``margin = 0`` the top speed needs a saturated ``tanh``, which the actor's
     pre-activation penalty pulls back from (the actor settles a little below ``v_max``); a
     margin > 0 makes ``+-v_max`` reachable at ``|tanh(raw)| = 1 / (1 + margin)``.
+
+    ``stop_band = b > 0`` makes the stop reachable too: a route robot guards best at speed
+    exactly 0 (its guard factor is linear in ``|x|``), an interior point a continuous actor
+    only ever approaches. ``snap(u) = sign(u) max(|u| - b, 0) / (1 - b)`` sends every unit
+    velocity within ``+-b`` to an exact stop and the rest linearly onto the whole range; its
+    gradient is passed straight through (slope ``1 / (1 - b)`` everywhere), so an actor inside
+    the band still sees the critic's slope. ``b = 0``: no snap.
     """
 
     raw_dim = 1
     feature_dim = 1
     velocity_dim = 1  # the leading feature columns that are velocities (target smoothing)
 
-    def __init__(self, env: Environment, margin: float = 0.0):
+    def __init__(self, env: Environment, margin: float = 0.0, stop_band: float = 0.0):
         space = env.move_space
         if not isinstance(space, ContinuousMoves):
             raise TypeError("VelocityCodec needs a task with continuous moves")
         if margin < 0:
             raise ValueError(f"velocity margin must be >= 0, got {margin}")
-        self.v_max, self.margin = space.high, margin
+        if not 0.0 <= stop_band < 1.0:
+            raise ValueError(f"stop band must be in [0, 1), got {stop_band}")
+        self.v_max, self.margin, self.stop_band = space.high, margin, stop_band
+
+    def _snap(self, u):
+        b = self.stop_band
+        if b == 0.0:
+            return u
+        hard = jnp.sign(u) * jnp.maximum(jnp.abs(u) - b, 0.0) / (1.0 - b)
+        return u / (1.0 - b) + jax.lax.stop_gradient(hard - u / (1.0 - b))
 
     def _unit(self, raw):
         return jnp.clip((1.0 + self.margin) * jnp.tanh(raw), -1.0, 1.0)
 
     def features(self, env, state, raw, key):
-        return self._unit(raw)
+        return self._snap(self._unit(raw))
 
     def explore(self, env, state, raw, key, noise, uniform):
         k_n, k_u, k_p = jax.random.split(key, 3)
@@ -83,15 +99,16 @@ class VelocityCodec:
             jax.random.uniform(k_u, raw.shape, minval=-1.0, maxval=1.0),
             u,
         )
+        u = self._snap(u)
         return (self.v_max * u[:, 0], None), u
 
     def greedy(self, env, state, raw):
-        return self.v_max * self._unit(raw)[:, 0], None
+        return self.v_max * self.features(env, state, raw, None)[:, 0], None
 
     def hold(self, action, feats, held, value):
         """``explore``'s action and features with the velocity of each robot where ``held``
-        (bool [n]) replaced by ``value`` (unit velocities [n])."""
-        u = jnp.where(held[:, None], value[:, None], feats)
+        (bool [n]) replaced by ``value`` (unit velocities [n], drawn before the snap)."""
+        u = jnp.where(held[:, None], self._snap(value)[:, None], feats)
         return (self.v_max * u[:, 0], action[1]), u
 
 
@@ -163,6 +180,9 @@ class DDPGConfig:
     # velocity map x = v_max clip((1 + margin) tanh(raw), -1, 1): 0 = plain tanh (see
     # VelocityCodec)
     velocity_margin: float = struct.field(pytree_node=False, default=0.0)
+    # unit velocities within +-stop_band execute as an exact stop, the rest spread over the
+    # whole range (see VelocityCodec); 0 = no band
+    stop_band: float = struct.field(pytree_node=False, default=0.0)
     # whether the critics see the state's time entry (env.time_feature): "on", "off" (zeroed)
     # or "auto" (off whenever time-limit ends are bootstrapped: the value is then the same at
     # every time, as for qmix.mixer_time and ppo.value_time)
