@@ -246,6 +246,87 @@ def test_stop_band_in_exploration_and_holds():
     np.testing.assert_allclose(np.asarray(xh), [0.0, -1.5, 1.5], atol=1e-6)
 
 
+def _band_learner(episodes):
+    env = bicl.make("route/N3_M3")
+    cfg = DDPGConfig(stop_band=0.2, stop_band_episodes=episodes, eval_actor="online")
+    return env, DDPG(env, VelocityCodec(env, 0.0, 0.2), cfg, gamma=0.9)
+
+
+@given(episode=st.integers(0, 3000), raw=st.floats(-1.0, 1.0, allow_nan=False))
+def test_stop_band_opens_linearly_over_its_episodes(episode, raw):
+    """With ``stop_band_episodes = E`` the greedy policy, exploration and the updates' features
+    run the band ``b = 0.2 min(k / E, 1)`` at episode ``k``: none at 0, the whole from E."""
+    env, ddpg = _band_learner(1000)
+    b = 0.2 * min(episode / 1000, 1.0)
+    r = jnp.full((env.n_robots, 1), raw, jnp.float32)
+    want = 3.0 * _snap(math.tanh(raw), b)
+    codec = ddpg.codec_at(jnp.asarray(episode))
+    np.testing.assert_allclose(np.asarray(codec.greedy(env, None, r)[0]), want, atol=1e-5)
+    feats = codec.features(env, None, r, None)[:, 0]
+    np.testing.assert_allclose(np.asarray(feats) * 3.0, want, atol=1e-5)
+    (x, _), _ = codec.explore(env, None, r, jax.random.PRNGKey(0), 0.0, 0.0)
+    np.testing.assert_allclose(np.asarray(x), want, atol=1e-5)
+    # the learner's greedy policy takes the episode it is evaluated at
+    st_ = ddpg.init(jax.random.PRNGKey(0))
+    s = env.reset(jax.random.PRNGKey(1))
+    u = np.tanh(np.asarray(ddpg.raw(st_.actor, s))[:, 0])
+    x, _ = ddpg.greedy(st_, s, jnp.asarray(episode))
+    np.testing.assert_allclose(np.asarray(x), [3.0 * _snap(float(v), b) for v in u], atol=1e-5)
+
+
+def test_opening_stop_band_lets_an_untrained_actor_move_at_first():
+    """An untrained actor's velocities lie near 0: a whole band from the start stops every
+    robot, the opening band leaves them their small speeds."""
+    env, opening = _band_learner(1000)
+    _, whole = _band_learner(0)
+    st_ = opening.init(jax.random.PRNGKey(0))
+    s = env.reset(jax.random.PRNGKey(1))
+    assert np.all(np.asarray(whole.greedy(st_, s)[0]) == 0.0)
+    x0, _ = opening.greedy(st_, s, jnp.asarray(0))
+    assert np.all(np.asarray(x0) != 0.0)
+    np.testing.assert_array_equal(
+        np.asarray(opening.greedy(st_, s, jnp.asarray(5000))[0]),
+        np.asarray(whole.greedy(st_, s)[0]),
+    )
+
+
+def test_opening_stop_band_update_follows_the_episode():
+    """The updates' target and actor features use the band at the batch's episode: at the
+    whole band's episode an update is the whole band's update, at episode 0 the no-band one."""
+    env, opening = _band_learner(1000)
+    _, whole = _band_learner(0)
+    none = DDPG(env, VelocityCodec(env), DDPGConfig(eval_actor="online"), gamma=0.9)
+    st_ = opening.init(jax.random.PRNGKey(0))
+    batch = _batch(env, jax.random.PRNGKey(1))
+    key = jax.random.PRNGKey(2)
+
+    def flat(learner, episode):
+        new, losses = learner.update(st_, batch, key, episode=episode)
+        return ravel_pytree((new.actor, new.critic))[0], losses["critic_loss"]
+
+    a, la = flat(opening, jnp.asarray(1000))
+    b, lb = flat(whole, jnp.asarray(1000))
+    np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-6)
+    np.testing.assert_allclose(float(la), float(lb), rtol=1e-6)
+    c, lc = flat(opening, jnp.asarray(0))
+    d, ld = flat(none, jnp.asarray(0))
+    np.testing.assert_allclose(np.asarray(c), np.asarray(d), atol=1e-6)
+    assert not np.allclose(np.asarray(a), np.asarray(c))
+
+
+def test_opening_stop_band_checks_its_settings():
+    env = bicl.make("route/N3_M3")
+    with pytest.raises(ValueError, match="stop_band_episodes must be >= 0"):
+        DDPG(
+            env, VelocityCodec(env, 0.0, 0.2), DDPGConfig(stop_band=0.2, stop_band_episodes=-1), 0.9
+        )
+    with pytest.raises(ValueError, match="needs ddpg.stop_band > 0"):
+        DDPG(env, VelocityCodec(env), DDPGConfig(stop_band_episodes=100), 0.9)
+    _, ddpg = _band_learner(100)
+    with pytest.raises(ValueError, match="needs the episode"):
+        ddpg.greedy(ddpg.init(jax.random.PRNGKey(0)), env.reset(jax.random.PRNGKey(1)))
+
+
 @pytest.mark.parametrize("band", [-0.1, 1.0])
 def test_stop_band_rejects_values_outside_zero_one(band):
     env, _ = _learner()

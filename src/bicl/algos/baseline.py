@@ -87,6 +87,6 @@ class OffPolicyBaseline(Algorithm):
 
     def decentralised_policy(self, state: OffPolicyState):
         def act(env_state, key):
-            return self.learner.greedy(state.learner, env_state)
+            return self.learner.greedy(state.learner, env_state, state.episode)
 
         return act

@@ -195,14 +195,14 @@ class BiCL(Algorithm):
 
     def decentralised_policy(self, state: BiCLState):
         def act(env_state, key):
-            x, _ = self.upper.greedy(state.upper, env_state)
+            x, _ = self.upper.greedy(state.upper, env_state, state.episode)
             return x, self.eta.greedy(state.eta.params, env_state, x)
 
         return act
 
     def training_policy(self, state: BiCLState, hp: HParams):
         def act(env_state, key):
-            x, _ = self.upper.greedy(state.upper, env_state)
+            x, _ = self.upper.greedy(state.upper, env_state, state.episode)
             return x, self._lower_level(state, hp, env_state, x)
 
         return act

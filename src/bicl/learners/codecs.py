@@ -18,6 +18,8 @@ the robot actually takes, so an infeasible guard is never executed.
 
 from __future__ import annotations
 
+import copy
+
 import distrax
 import jax
 import jax.numpy as jnp
@@ -59,6 +61,13 @@ class GumbelGuardCodec:
         self.raw_dim = self.velocity.raw_dim + env.n_guards
         self.feature_dim = self.velocity.feature_dim + env.n_guards
         self.velocity_dim = self.velocity.feature_dim
+
+    def widened(self, frac: jax.Array) -> GumbelGuardCodec:
+        """This codec with ``frac`` of its velocity's stop band in force
+        (:meth:`~bicl.learners.ddpg.VelocityCodec.widened`)."""
+        new = copy.copy(self)
+        new.velocity = self.velocity.widened(frac)
+        return new
 
     def _split(self, raw):
         d = self.velocity.raw_dim

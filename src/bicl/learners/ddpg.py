@@ -13,6 +13,7 @@ Gumbel-softmax guard: :class:`bicl.learners.codecs.GumbelGuardCodec`).
 
 from __future__ import annotations
 
+import copy
 from typing import Any, Protocol
 
 import jax
@@ -74,11 +75,19 @@ class VelocityCodec:
         if not 0.0 <= stop_band < 1.0:
             raise ValueError(f"stop band must be in [0, 1), got {stop_band}")
         self.v_max, self.margin, self.stop_band = space.high, margin, stop_band
+        self.band_open = 1.0  # the share of stop_band in force (see widened)
+
+    def widened(self, frac: jax.Array) -> VelocityCodec:
+        """This codec with ``frac`` (in [0, 1], traced) of its stop band in force: the band
+        that ``DDPGConfig.stop_band_episodes`` opens over the first episodes."""
+        new = copy.copy(self)
+        new.band_open = frac
+        return new
 
     def _snap(self, u):
-        b = self.stop_band
-        if b == 0.0:
+        if self.stop_band == 0.0:
             return u
+        b = self.stop_band * self.band_open
         hard = jnp.sign(u) * jnp.maximum(jnp.abs(u) - b, 0.0) / (1.0 - b)
         return u / (1.0 - b) + jax.lax.stop_gradient(hard - u / (1.0 - b))
 
@@ -183,6 +192,11 @@ class DDPGConfig:
     # unit velocities within +-stop_band execute as an exact stop, the rest spread over the
     # whole range (see VelocityCodec); 0 = no band
     stop_band: float = struct.field(pytree_node=False, default=0.0)
+    # the band opens linearly from none at episode 0 to the whole stop_band at this episode,
+    # in exploration, the updates and the greedy policy alike (0 = the whole band from the
+    # start). A full band from the start makes an untrained actor, whose velocities lie near
+    # 0, stand still (docs/quality.md)
+    stop_band_episodes: int = struct.field(pytree_node=False, default=0)
     # whether the critics see the state's time entry (env.time_feature): "on", "off" (zeroed)
     # or "auto" (off whenever time-limit ends are bootstrapped: the value is then the same at
     # every time, as for qmix.mixer_time and ppo.value_time)
@@ -307,6 +321,10 @@ class DDPG:
             raise ValueError("ddpg.hold_when_stuck needs ddpg.hold_prob > 0 (nothing to hold)")
         if cfg.hold_prob > 0 and not hasattr(codec, "hold"):
             raise ValueError("ddpg.hold_prob needs velocity-only actions (Bi-CL's upper level)")
+        if cfg.stop_band_episodes < 0:
+            raise ValueError(f"ddpg.stop_band_episodes must be >= 0, got {cfg.stop_band_episodes}")
+        if cfg.stop_band_episodes and not cfg.stop_band > 0:
+            raise ValueError("ddpg.stop_band_episodes needs ddpg.stop_band > 0 (no band to open)")
 
     def window_cut(self):
         """None: n-step windows are never cut (Gaussian noise is on every step, so no step is
@@ -344,6 +362,16 @@ class DDPG:
         frac = jnp.clip(episode / max(c.noise_decay_episodes, 1), 0.0, 1.0)
         return c.noise_start + frac * (c.noise_end - c.noise_start)
 
+    def codec_at(self, episode: jax.Array | None):
+        """The codec at training episode ``episode``: with ``stop_band_episodes`` its stop
+        band opened that far (see ``DDPGConfig.stop_band_episodes``), else the codec itself."""
+        n = self.cfg.stop_band_episodes
+        if n == 0:
+            return self.codec
+        if episode is None:
+            raise ValueError("an opening stop band (ddpg.stop_band_episodes > 0) needs the episode")
+        return self.codec.widened(jnp.clip(jnp.asarray(episode, jnp.float32) / n, 0.0, 1.0))
+
     def raw(self, actor_params, state) -> jax.Array:
         return self.actor.apply(actor_params, self.env.observe(state))
 
@@ -359,7 +387,8 @@ class DDPG:
         (the held velocities of :func:`hold_plan`)."""
         noise = self.noise(episode)
         uniform = self.cfg.uniform_prob * noise / max(self.cfg.noise_start, 1e-8)
-        action, feats = self.codec.explore(
+        codec = self.codec_at(episode)
+        action, feats = codec.explore(
             self.env, state, self.raw(ds.actor, state), key, noise, uniform
         )
         if not self.episodic:
@@ -371,13 +400,14 @@ class DDPG:
         held, value = hold_plan(
             ep_key, t, self.env.n_robots, self.cfg.hold_steps, prob, self.cfg.hold_team
         )
-        return self.codec.hold(action, feats, held, value)
+        return codec.hold(action, feats, held, value)
 
-    def greedy(self, ds: DDPGState, state):
-        """Deterministic action of the actor ``eval_actor`` names."""
+    def greedy(self, ds: DDPGState, state, episode: jax.Array | None = None):
+        """Deterministic action of the actor ``eval_actor`` names (``episode``: the training
+        episode, needed with ``stop_band_episodes``)."""
         which = {"target": ds.actor_target, "average": ds.actor_average, "online": ds.actor}
         actor = which[self.cfg.eval_actor]
-        return self.codec.greedy(self.env, state, self.raw(actor, state))
+        return self.codec_at(episode).greedy(self.env, state, self.raw(actor, state))
 
     def critic_state(self, state) -> jax.Array:
         """The critics' state input: ``state_vector``, its time entry zeroed unless
@@ -446,7 +476,8 @@ class DDPG:
         """One critic step and (every ``policy_delay``-th update) one actor step on a batch of
         transitions whose ``extra`` is the codec's action features (what :meth:`explore`
         returned). Returns the new state and losses. ``episode`` (the training episode) sets
-        the learning-rate decay when ``lr_end != 1``.
+        the learning-rate decay when ``lr_end != 1`` and how far the stop band is open with
+        ``stop_band_episodes``.
 
         ``phase`` (static, ``updates mod policy_delay`` when the caller knows it) lets the
         update skip the actor's work on the updates where it would be discarded; ``None``
@@ -461,10 +492,11 @@ class DDPG:
         B = w.shape[0]
         k_next, k_pol = jax.random.split(key)
         k_smooth = jax.random.fold_in(k_next, 1)  # a new key only when smoothing is on
+        codec = self.codec_at(episode)
 
         # observations state by state, then every actor once over the batch ([B, n, ...])
         raw_next = self.actor.apply(ds.actor_target, jax.vmap(env.observe)(batch.next_state))
-        nf = jax.vmap(lambda s, r, k: self.codec.features(env, s, r, k))(
+        nf = jax.vmap(lambda s, r, k: codec.features(env, s, r, k))(
             batch.next_state, raw_next, jax.random.split(k_next, B)
         )
         if self.cfg.target_noise > 0:
@@ -490,7 +522,7 @@ class DDPG:
             raw = self.actor.apply(ap, obs)  # [B, n, raw_dim]
 
             def one(s, r, k):
-                feats = self.codec.features(env, s, r, k)
+                feats = codec.features(env, s, r, k)
                 grid = self.grid_pull(critic, s, feats) if self.cfg.grid_points else jnp.zeros(())
                 return self.q(critic, s, feats), jnp.mean(r**2), grid
 

@@ -264,7 +264,8 @@ class QMIX:
     def greedy_options(self, qs: QMIXState, state) -> jax.Array:
         return jnp.argmax(self.utilities(qs.params["agent"], state), axis=-1).astype(jnp.int32)
 
-    def greedy(self, qs: QMIXState, state):
+    def greedy(self, qs: QMIXState, state, episode=None):
+        """Greedy action (``episode`` unused: the upper learners share one signature)."""
         return self.codec.decode(self.env, state, self.greedy_options(qs, state))
 
     def explore(self, qs: QMIXState, state, key, episode):
