@@ -433,23 +433,30 @@ def test_run_written_before_eval_actor_keeps_the_online_actor(full):
     assert plan_from_config(cfg).algo.cfg.ddpg.eval_actor == "online"
 
 
-def test_run_written_before_the_hold_and_late_defaults_keeps_them_off(full):
-    """Bi-CL's defaults hold a stuck team's exploration and add late updates; a config.json
-    without those keys ran with them off, and reads back so, whatever the defaults say."""
+def test_run_written_before_the_hold_late_and_stop_defaults_keeps_them_off(full):
+    """Bi-CL's defaults hold a stuck team's exploration, add late updates, stop exactly inside
+    an opening band and reach the top speed before tanh saturates; a config.json without
+    those keys ran with them off, and reads back so, whatever the defaults say."""
     from bicl.learners.ddpg import DDPGConfig
     from bicl.training.config import plan_from_config
 
     keys = ("hold_prob", "hold_team", "hold_steps", "hold_when_stuck",
-            "late_updates_per_step", "late_from_episode")  # fmt: skip
+            "late_updates_per_step", "late_from_episode",
+            "stop_band", "stop_band_episodes", "velocity_margin")  # fmt: skip
     cfg = json.loads((full.out / "config.json").read_text())
     ddpg = cfg["algo"]["config"]["ddpg"]
-    assert ddpg["hold_when_stuck"] is True and ddpg["late_updates_per_step"] == 32
+    assert ddpg["hold_when_stuck"] is True and ddpg["late_updates_per_step"] == 40
+    assert (ddpg["stop_band"], ddpg["stop_band_episodes"]) == (0.2, 1500)
+    assert (ddpg["velocity_margin"], ddpg["noise_decay_episodes"]) == (0.1, 1500)
     for k in keys:
         del ddpg[k]
     old = plan_from_config(cfg).algo.cfg.ddpg
     plain = DDPGConfig()
     assert {k: getattr(old, k) for k in keys} == {k: getattr(plain, k) for k in keys}
     assert old.hold_prob == 0.0 and old.late_updates_per_step == 0
+    assert old.stop_band == 0.0 and old.velocity_margin == 0.0
+    # a key every config.json has keeps the file's value, not the default's
+    assert old.noise_decay_episodes == 1500
 
 
 def test_progress_log_lines_when_not_a_terminal(full, tmp_path, capsys):

@@ -49,10 +49,15 @@ class BiCLConfig:
     whole iteration (every episode at the time limit) is tried moving together in the next
     (``ddpg.hold_when_stuck`` with the team hold, ``hold_prob = 0.2``, ``hold_steps = 10``),
     which kept every seed crossing on a machine whose rounding left one standing before; and
-    from episode 1000 every lock-step step makes 32 updates (``ddpg.late_updates_per_step``,
-    ``ddpg.late_from_episode``), which brings the late climb forward: started at 1000 rather
-    than 2000 it gave N4_M4 4.4% (4.9% before), N5_M4 9.5% (10.2%, within the seeds'
-    spread) and N3_M3 3.6% (3.3%) (``docs/quality.md``). The graph upper level's n-step
+    from episode 1000 every lock-step step makes 40 updates (``ddpg.late_updates_per_step``,
+    ``ddpg.late_from_episode``), which brings the late climb forward. The exploration noise
+    reaches its floor at episode 1500 (``ddpg.noise_decay_episodes``), unit velocities within
+    0.2 of 0 execute as an exact stop, the best speed to guard at, with the band opening
+    linearly until episode 1500 (``ddpg.stop_band``, ``ddpg.stop_band_episodes``), and the
+    top speed is reached before ``tanh`` saturates (``ddpg.velocity_margin = 0.1``):
+    together they made N5_M4 the last route preset to converge by the paper's criterion
+    within its 6000 episodes (at 3600, with a gap of 7.7% to the exact optimum, against
+    9.5% and no convergence before; ``docs/quality.md``). The graph upper level's n-step
     windows end at exploratory steps (``qmix.cut_at_exploration``), which at the paper's
     10000 episodes brought the graphs measured much closer to their optima, and it is
     Weighted QMIX with central weights (``qmix.weighting = "central"``, ``qmix.weight_alpha
@@ -70,8 +75,12 @@ class BiCLConfig:
         hold_team=True,
         hold_steps=10,
         hold_when_stuck=True,
-        late_updates_per_step=32,
+        late_updates_per_step=40,
         late_from_episode=1000,
+        noise_decay_episodes=1500,
+        stop_band=0.2,
+        stop_band_episodes=1500,
+        velocity_margin=0.1,
     )
     qmix: QMIXConfig = QMIXConfig(cut_at_exploration=True, weighting="central", weight_alpha=0.05)
     imitation: ImitationConfig = ImitationConfig()

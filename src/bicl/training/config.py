@@ -519,6 +519,9 @@ _ADDED_LATER: dict[tuple[str, str], Any] = {
     ("ddpg", "hold_when_stuck"): False,
     ("ddpg", "late_updates_per_step"): 0,
     ("ddpg", "late_from_episode"): 3000,
+    ("ddpg", "stop_band"): 0.0,
+    ("ddpg", "stop_band_episodes"): 0,
+    ("ddpg", "velocity_margin"): 0.0,
 }
 
 
