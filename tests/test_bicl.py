@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 
 import jax
@@ -13,7 +14,7 @@ from hypothesis import strategies as st
 
 import bicl
 from bicl.algos.base import HParams, TrainConfig
-from bicl.algos.bicl import BiCL
+from bicl.algos.bicl import BiCL, BiCLConfig
 from bicl.envs.route import RouteState
 from bicl.errors import InvalidParamError
 from bicl.learners.imitation import Imitation, ImitationConfig
@@ -172,16 +173,21 @@ def test_run_batch_blocks_agree_and_a_run_ignores_its_sweep():
     keys = jax.random.split(jax.random.PRNGKey(0), 3)
 
     programs = {}
+    # the top-speed margin clips the velocity, so past the top speed an actor's gradient is
+    # 0: a rounding-sized difference in a pre-activation at the clip switches a sample's
+    # gradient on or off, and after an iteration the two programs differ by more than
+    # rounding (0.03 on single weights); the comparison up to rounding runs without it
+    smooth = BiCLConfig(ddpg=dataclasses.replace(BiCLConfig().ddpg, velocity_margin=0.0))
 
-    def train(run_batch, idx, chunks):
-        if run_batch not in programs:  # one algorithm and chunk per setting: fewer compiles
+    def train(run_batch, idx, chunks, cfg=None):
+        if (run_batch, cfg) not in programs:  # one algorithm and chunk per setting
             tc = TrainConfig(
                 n_envs=4, eval_every=4, eval_episodes=2, batch_size=16, buffer_size=256,
                 warmup=32, run_batch=run_batch,
             )  # fmt: skip
-            algo = BiCL(env, tc)
-            programs[run_batch] = algo, make_chunk(algo, 1)
-        algo, chunk = programs[run_batch]
+            algo = BiCL(env, tc, cfg)
+            programs[run_batch, cfg] = algo, make_chunk(algo, 1)
+        algo, chunk = programs[run_batch, cfg]
         hps = stack_hparams([HParams(c=cs[i]) for i in idx])
         runs = init_runs(algo, keys[jnp.asarray(idx)], hps)
         for _ in range(chunks):
@@ -195,8 +201,8 @@ def test_run_batch_blocks_agree_and_a_run_ignores_its_sweep():
         check = lambda x, y: np.testing.assert_allclose(x[i], y[j], rtol=1e-3, atol=1e-4)  # noqa: E731
         jax.tree.map(check, a, b)
 
-    first, _ = train(1, [0, 1, 2, 1], 1)
-    other, _ = train(-1, [0, 1, 2, 1], 1)
+    first, _ = train(1, [0, 1, 2, 1], 1, smooth)
+    other, _ = train(-1, [0, 1, 2, 1], 1, smooth)
     for i in range(4):
         close(first, other, i, i)
     with pytest.raises(AssertionError):  # the tolerance still tells runs apart

@@ -112,13 +112,21 @@ def test_robot_ignores_robots_it_does_not_observe(learner, which):
 
 
 def _plain_actor(algo, st, s):
-    """The actors on local observations: ``x^i = v_max tanh(pi^i(o^i))``, with the actor
-    ``ddpg.eval_actor`` names (the online actor or one of its Polyak averages)."""
-    which = algo.upper.cfg.eval_actor
+    """The actors on local observations, with the actor ``ddpg.eval_actor`` names (the online
+    actor or one of its Polyak averages): ``u = clip((1 + m) tanh(pi^i(o^i)), -1, 1)``, then
+    the stop band ``b_k = b min(k / E, 1)`` of the learner's episode ``k`` sends ``|u| <= b_k``
+    to 0 and the rest linearly onto the whole range; ``x^i = v_max u'``."""
+    cfg = algo.upper.cfg
     u = st.upper
-    params = {"online": u.actor, "target": u.actor_target, "average": u.actor_average}[which]
-    raw = algo.upper.actor.apply(params, algo.env.observe(s))
-    return algo.env.params.v_max * jnp.tanh(raw[:, 0])
+    params = {"online": u.actor, "target": u.actor_target, "average": u.actor_average}
+    raw = algo.upper.actor.apply(params[cfg.eval_actor], algo.env.observe(s))[:, 0]
+    unit = jnp.clip((1.0 + cfg.velocity_margin) * jnp.tanh(raw), -1.0, 1.0)
+    opened = (
+        1.0 if cfg.stop_band_episodes == 0 else min(int(st.episode) / cfg.stop_band_episodes, 1.0)
+    )
+    b = cfg.stop_band * opened
+    snapped = jnp.where(jnp.abs(unit) <= b, 0.0, jnp.sign(unit) * (jnp.abs(unit) - b) / (1.0 - b))
+    return algo.env.params.v_max * snapped
 
 
 def _plain_eta_logits(algo, st, s, x):
