@@ -459,6 +459,21 @@ def test_run_written_before_the_hold_late_and_stop_defaults_keeps_them_off(full)
     assert old.noise_decay_episodes == 1500
 
 
+def test_run_written_before_the_falling_graph_learning_rate_keeps_it_constant(full):
+    """Bi-CL's upper-level QMIX learning rate falls to a tenth by default; a config.json
+    without ``qmix.lr_end`` ran at a constant rate and reads back so."""
+    from bicl.training.config import plan_from_config
+
+    cfg = json.loads((full.out / "config.json").read_text())
+    qmix = cfg["algo"]["config"]["qmix"]
+    assert qmix["lr_end"] == 0.1 and qmix["lr_decay_episodes"] == 10000
+    assert plan_from_config(cfg).algo.cfg.qmix.lr_end == 0.1
+    qmix["lr_end"] = 0.5
+    assert plan_from_config(cfg).algo.cfg.qmix.lr_end == 0.5
+    del qmix["lr_end"]
+    assert plan_from_config(cfg).algo.cfg.qmix.lr_end == 1.0
+
+
 def test_progress_log_lines_when_not_a_terminal(full, tmp_path, capsys):
     runner.train(ENV, out=tmp_path / "log", episodes=16, **{**KW, "progress": True})
     err = capsys.readouterr().err

@@ -62,7 +62,11 @@ class BiCLConfig:
     10000 episodes brought the graphs measured much closer to their optima, and it is
     Weighted QMIX with central weights (``qmix.weighting = "central"``, ``qmix.weight_alpha
     = 0.05``): on the 15 frozen ``dense_3_10`` graphs that took the gap of the means from
-    7.7% to 2.1%, with every graph at or above its naive team (``docs/quality.md``).
+    7.7% to 2.1%, with every graph at or above its naive team (``docs/quality.md``). Its
+    learning rate falls linearly to a tenth by episode 10000 (``qmix.lr_end = 0.1``), which
+    kept late evaluations from dipping below the naive team: in a rerun of all 15 graphs on
+    another machine the constant rate left one seed of graph 4 below it at its last
+    evaluation, the falling rate none (gap 1.7%).
     """
 
     ddpg: DDPGConfig = DDPGConfig(
@@ -82,7 +86,9 @@ class BiCLConfig:
         stop_band_episodes=1500,
         velocity_margin=0.1,
     )
-    qmix: QMIXConfig = QMIXConfig(cut_at_exploration=True, weighting="central", weight_alpha=0.05)
+    qmix: QMIXConfig = QMIXConfig(
+        cut_at_exploration=True, weighting="central", weight_alpha=0.05, lr_end=0.1
+    )
     imitation: ImitationConfig = ImitationConfig()
     # the upper level's learner: "auto" = by move space (continuous -> actor-critic, discrete
     # -> QMIX); "qmix" on a continuous-move task learns over velocity_levels evenly spaced

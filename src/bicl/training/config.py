@@ -522,6 +522,8 @@ _ADDED_LATER: dict[tuple[str, str], Any] = {
     ("ddpg", "stop_band"): 0.0,
     ("ddpg", "stop_band_episodes"): 0,
     ("ddpg", "velocity_margin"): 0.0,
+    # the graph upper level's falling learning rate came later still
+    ("qmix", "lr_end"): 1.0,
 }
 
 
