@@ -63,10 +63,10 @@ class BiCLConfig:
     Weighted QMIX with central weights (``qmix.weighting = "central"``, ``qmix.weight_alpha
     = 0.05``): on the 15 frozen ``dense_3_10`` graphs that took the gap of the means from
     7.7% to 2.1%, with every graph at or above its naive team (``docs/quality.md``). Its
-    learning rate falls linearly to a tenth by episode 10000 (``qmix.lr_end = 0.1``), which
-    kept late evaluations from dipping below the naive team: in a rerun of all 15 graphs on
-    another machine the constant rate left one seed of graph 4 below it at its last
-    evaluation, the falling rate none (gap 1.7%).
+    learning rate falls linearly to a tenth by episode 10000 (``qmix.lr_end = 0.1``): in a
+    rerun of all 15 graphs on another machine the constant rate left one seed of graph 4
+    below its naive team at the last evaluation; with the falling rate two draws of the 45
+    seeds ended every seed at or above it (gaps 1.7% and 3.0%), though late dips remain.
     """
 
     ddpg: DDPGConfig = DDPGConfig(
