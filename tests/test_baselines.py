@@ -386,95 +386,11 @@ def test_noise_period_is_checked():
         resolve("route/N3_M3", "mappo", episodes=200, config={"ppo.noise_period": -1})
 
 
-def _qmix_batch(env, learner, key, B=32):
-    """A batch of random graph transitions with random options, for one QMIX update."""
-    from bicl.transition import Transition
-
-    ks = jax.random.split(key, 4)
-    n = env.n_robots
-    return Transition(
-        state=_random_states(env, ks[0], B),
-        x=jnp.zeros((B, n), jnp.int32),
-        y=jnp.zeros((B, n), jnp.int32),
-        reward=jax.random.normal(ks[1], (B,)),
-        next_state=_random_states(env, ks[2], B),
-        terminated=jnp.zeros((B,), bool),
-        valid=jnp.ones((B,), bool),
-        ended=jnp.zeros((B,), bool),
-        extra=QMIXRecord(
-            options=jax.random.randint(ks[3], (B, n), 0, learner.codec.n_options),
-            explored=jnp.zeros((B,), bool),
-        ),
-    )
-
-
-def test_qmix_eval_agent_average_is_a_polyak_average_that_only_the_greedy_policy_runs():
-    """``qmix.eval_agent = "average"``: the average starts at the utility networks and follows
-    ``avg <- (1 - tau) avg + tau params`` after every update (a plain loop here), the training
-    itself is the online learner's, and the greedy option is the argmax of the average's
-    utilities ("target": of the target's); exploration runs the online networks."""
-    env = bicl.make("graph/dense_3_5/0")
-
-    def learner(**kw):
-        cfg = QMIXBaselineConfig(qmix=QMIXConfig(hidden=SMALL, mixer_embed=16, **kw))
-        return get_algorithm("qmix")(env, _small_train(), cfg).learner
-
-    avg_l, online_l, target_l = (
-        learner(eval_agent="average", average_tau=0.25),
-        learner(),
-        learner(eval_agent="target"),
-    )
-    a = avg_l.init(jax.random.PRNGKey(0))
-    b = online_l.init(jax.random.PRNGKey(0))
-    assert b.agent_average is None
-    manual = jax.tree.map(np.asarray, a.params["agent"])
-    for i in range(3):
-        batch = _qmix_batch(env, avg_l, jax.random.PRNGKey(10 + i))
-        a, _ = avg_l.update(a, batch, jax.random.PRNGKey(i))
-        b, _ = online_l.update(b, batch, jax.random.PRNGKey(i))
-        new = jax.tree.map(np.asarray, a.params["agent"])
-        manual = jax.tree.map(lambda m, p: 0.75 * m + 0.25 * p, manual, new)
-    for x, y in zip(jax.tree.leaves(a.params), jax.tree.leaves(b.params), strict=True):
-        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
-    for x, y in zip(jax.tree.leaves(a.agent_average), jax.tree.leaves(manual), strict=True):
-        np.testing.assert_allclose(np.asarray(x), y, rtol=1e-5, atol=1e-7)
-    # a far-off average: the greedy options come from it, not from the online networks
-    other = online_l.init(jax.random.PRNGKey(7)).params["agent"]
-    a = a.replace(agent_average=other)
-    states = _random_states(env, jax.random.PRNGKey(5), 64)
-
-    def options_of(agent):  # the argmax options of these utility networks: [64, n]
-        return jax.vmap(lambda s: jnp.argmax(avg_l.utilities(agent, s), axis=-1))(states)
-
-    def decoded(options):  # (move, guard) of those options, as greedy returns them
-        return jax.vmap(lambda s, o: avg_l.codec.decode(env, s, o))(states, options)
-
-    def same(x, y):
-        return all(
-            np.array_equal(np.asarray(u), np.asarray(v))
-            for u, v in zip(jax.tree.leaves(x), jax.tree.leaves(y), strict=True)
-        )
-
-    assert not np.array_equal(options_of(other), options_of(a.params["agent"]))
-    assert same(jax.vmap(lambda s: avg_l.greedy(a, s))(states), decoded(options_of(other)))
-    t = b.replace(target={**b.target, "agent": other})
-    assert same(jax.vmap(lambda s: target_l.greedy(t, s))(states), decoded(options_of(other)))
-    # exploration at epsilon 0 takes the online networks' greedy options
-    no_eps = learner(eval_agent="average", eps_start=0.0, eps_end=0.0)
-    _, record = jax.vmap(lambda s, k: no_eps.explore(a, s, k, jnp.int32(0)))(
-        states, jax.random.split(jax.random.PRNGKey(6), 64)
-    )
-    np.testing.assert_array_equal(record.options, options_of(a.params["agent"]))
-    with pytest.raises(ValueError, match="eval_agent must be"):
-        learner(eval_agent="best")
-    with pytest.raises(ValueError, match="average_tau must be"):
-        learner(eval_agent="average", average_tau=0.0)
-
-
 @pytest.mark.parametrize("episode", [0, 500, 2000])
 def test_qmix_lr_decay_equals_adam_at_the_scaled_rate(episode):
     """``qmix.lr_end = 0.5`` over 1000 episodes: an update at ``episode`` moves the parameters
     as a constant-rate learner at ``lr x (1 - 0.5 min(episode / 1000, 1))`` does."""
+    from bicl.transition import Transition
 
     env = bicl.make("graph/dense_3_5/0")
     factor = 1.0 - 0.5 * min(episode / 1000, 1.0)
@@ -485,7 +401,22 @@ def test_qmix_lr_decay_equals_adam_at_the_scaled_rate(episode):
 
     decaying = learner(lr_end=0.5, lr_decay_episodes=1000)
     constant = learner(lr=5e-4 * factor)
-    batch = _qmix_batch(env, decaying, jax.random.PRNGKey(3))
+    ks = jax.random.split(jax.random.PRNGKey(3), 4)
+    n, B = env.n_robots, 32
+    batch = Transition(
+        state=_random_states(env, ks[0], B),
+        x=jnp.zeros((B, n), jnp.int32),
+        y=jnp.zeros((B, n), jnp.int32),
+        reward=jax.random.normal(ks[1], (B,)),
+        next_state=_random_states(env, ks[2], B),
+        terminated=jnp.zeros((B,), bool),
+        valid=jnp.ones((B,), bool),
+        ended=jnp.zeros((B,), bool),
+        extra=QMIXRecord(
+            options=jax.random.randint(ks[3], (B, n), 0, decaying.codec.n_options),
+            explored=jnp.zeros((B,), bool),
+        ),
+    )
     st = decaying.init(jax.random.PRNGKey(0))
     a, _ = decaying.update(st, batch, jax.random.PRNGKey(1), episode=jnp.int32(episode))
     b, _ = constant.update(st, batch, jax.random.PRNGKey(1))

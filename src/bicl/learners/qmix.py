@@ -135,12 +135,6 @@ class QMIXConfig:
     weighting: str = struct.field(pytree_node=False, default="none")
     weight_alpha: float = struct.field(pytree_node=False, default=0.5)
     central_hidden: tuple[int, ...] = struct.field(pytree_node=False, default=(128, 128))
-    # the utility networks the greedy policy (evaluation, execution) runs: "online"; "target"
-    # (the TD targets' Polyak average, rate tau); or "average", a slower Polyak average (rate
-    # average_tau) kept for the greedy policy alone, so that near-tied options flip less
-    # between evaluations. Exploration always runs the online networks
-    eval_agent: str = struct.field(pytree_node=False, default="online")
-    average_tau: float = struct.field(pytree_node=False, default=1e-3)
 
 
 WEIGHTINGS = ("none", "central", "optimistic")
@@ -185,9 +179,6 @@ class QMIXState:
     central: Any = None
     central_target: Any = None
     central_opt: Any = None
-    # the greedy policy's own average of the utility networks (eval_agent = "average"), else
-    # None
-    agent_average: Any = None
 
 
 class QMIX:
@@ -214,12 +205,6 @@ class QMIX:
             )
         if not 0.0 < cfg.weight_alpha <= 1.0:
             raise ValueError(f"qmix.weight_alpha must be in (0, 1], got {cfg.weight_alpha}")
-        if cfg.eval_agent not in ("online", "target", "average"):
-            raise ValueError(
-                f"qmix.eval_agent must be online, target or average, got {cfg.eval_agent!r}"
-            )
-        if not 0.0 < cfg.average_tau <= 1.0:
-            raise ValueError(f"qmix.average_tau must be in (0, 1], got {cfg.average_tau}")
         self.env, self.codec, self.cfg, self.gamma = env, codec, cfg, gamma
         continuous = isinstance(env.move_space, ContinuousMoves)
         ln = on_off_auto(cfg.layer_norm, continuous, "qmix.layer_norm")
@@ -242,18 +227,19 @@ class QMIX:
             "agent": self.agent.init(ka, jnp.zeros((n, self.env.obs_dim))),
             "mixer": self.mixer.init(km, jnp.zeros((n,)), jnp.zeros((self.env.state_dim,))),
         }
-        average = params["agent"] if self.cfg.eval_agent == "average" else None
-        qs = QMIXState(
-            params=params, target=params, opt=self.tx.init(params), agent_average=average
-        )
         if not self.weighted:
-            return qs
+            return QMIXState(params=params, target=params, opt=self.tx.init(params))
         # its own key (fold_in), so that the agents and the mixer start as plain QMIX's do
         central = self.central.init(
             jax.random.fold_in(key, 1), jnp.zeros((self.env.state_dim + n * self.codec.n_options,))
         )
-        return qs.replace(
-            central=central, central_target=central, central_opt=self.tx.init(central)
+        return QMIXState(
+            params=params,
+            target=params,
+            opt=self.tx.init(params),
+            central=central,
+            central_target=central,
+            central_opt=self.tx.init(central),
         )
 
     def q_star(self, central_params, mixer_state: jax.Array, a: jax.Array) -> jax.Array:
@@ -279,15 +265,8 @@ class QMIX:
         return jnp.argmax(self.utilities(qs.params["agent"], state), axis=-1).astype(jnp.int32)
 
     def greedy(self, qs: QMIXState, state, episode=None):
-        """Greedy action of the ``eval_agent`` networks (``episode`` unused: the upper
-        learners share one signature)."""
-        agent = {
-            "online": lambda: qs.params["agent"],
-            "target": lambda: qs.target["agent"],
-            "average": lambda: qs.agent_average,
-        }[self.cfg.eval_agent]()
-        a = jnp.argmax(self.utilities(agent, state), axis=-1).astype(jnp.int32)
-        return self.codec.decode(self.env, state, a)
+        """Greedy action (``episode`` unused: the upper learners share one signature)."""
+        return self.codec.decode(self.env, state, self.greedy_options(qs, state))
 
     def explore(self, qs: QMIXState, state, key, episode):
         """Epsilon-greedy over valid actions, with ``team_explore`` joint steps:
@@ -399,9 +378,6 @@ class QMIX:
         params = optax.apply_updates(qs.params, scale_updates(upd, lr))
         target_p = soft_update(qs.target, params, self.cfg.tau)
         new = qs.replace(params=params, target=target_p, opt=opt)
-        if qs.agent_average is not None:
-            avg = soft_update(qs.agent_average, params["agent"], self.cfg.average_tau)
-            new = new.replace(agent_average=avg)
         info = {"td_loss": loss}
         if self.weighted:
 
