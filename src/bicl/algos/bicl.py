@@ -65,8 +65,9 @@ class BiCLConfig:
     7.7% to 2.1%, with every graph at or above its naive team (``docs/quality.md``). Its
     learning rate falls linearly to a tenth by episode 10000 (``qmix.lr_end = 0.1``): in a
     rerun of all 15 graphs on another machine the constant rate left one seed of graph 4
-    below its naive team at the last evaluation; with the falling rate two draws of the 45
-    seeds ended every seed at or above it (gaps 1.7% and 3.0%), though late dips remain.
+    below its naive team at the last evaluation; with the falling rate three draws of the
+    45 seeds ended every seed at or above it (gaps 1.7%, 3.0% and 2.6%), though late dips
+    remain.
     """
 
     ddpg: DDPGConfig = DDPGConfig(
