@@ -8,13 +8,14 @@ vmapped over a leading run axis.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
-from jax.sharding import Mesh
+from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
 from bicl.algos.base import Algorithm, HParams
@@ -92,13 +93,54 @@ RUN_AXIS = "runs"
 
 
 def make_chunk(algo: Algorithm, iterations: int):
-    """A jitted ``chunk(runs, hps) -> (runs, metrics)``: ``iterations`` training iterations of
-    every run followed by one evaluation; metrics are per run (leading axis R).
+    """``chunk(runs, hps) -> (runs, metrics)``: ``iterations`` training iterations of every run
+    followed by one evaluation; metrics are per run (leading axis R).
 
     The runs are split over every local device (on CPU one device per core, set on ``import
     bicl``), padded with copies of the last run to a multiple of the device count; on each
     device they are vmapped in blocks of ``algo.train.run_batch`` (:func:`run_block`), blocks
-    mapped in sequence. The same program on every backend (``docs/performance.md``)."""
+    mapped in sequence. The same program on every backend (``docs/performance.md``).
+
+    Over several devices each device runs its own share with no collective between them: the
+    shares are padded and placed on the host and the results gathered there, so a device
+    whose share takes longer (other c, other episode lengths) delays the chunk's return but
+    never meets a rendezvous that XLA would abort the process on after its timeout.
+    ``chunk.lower(runs, hps)`` lowers the program a call would run (for inspection)."""
+    blocks = _device_program(algo, iterations)
+    one_device = jax.jit(blocks)
+    spread_by_devices: dict[int, tuple[Callable, NamedSharding]] = {}
+
+    def program(runs: RunState, hps: HParams):
+        """The jitted program a call runs, its arguments as placed, and the run count."""
+        n_runs = jax.tree.leaves(hps)[0].shape[0]
+        n = max(min(jax.local_device_count(), n_runs), 1)
+        if n == 1:
+            return one_device, (runs, hps), n_runs
+        if n not in spread_by_devices:
+            mesh = Mesh(np.asarray(jax.local_devices()[:n]), ("d",))
+            spread = jax.shard_map(
+                blocks, mesh=mesh, in_specs=P("d"), out_specs=P("d"), check_vma=False
+            )
+            spread_by_devices[n] = jax.jit(spread), NamedSharding(mesh, P("d"))
+        spread, sharding = spread_by_devices[n]
+        # pad on the host and place each device's share: no cross-device op in the program
+        padded = _pad_to(jax.device_get((runs, hps)), -(-n_runs // n) * n, np)
+        return spread, jax.device_put(padded, sharding), n_runs
+
+    def chunk(runs: RunState, hps: HParams):
+        fn, args, n_runs = program(runs, hps)
+        out = fn(*args)
+        if fn is one_device:
+            return out
+        return jax.tree.map(lambda a: np.asarray(a)[:n_runs], out)
+
+    chunk.lower = lambda runs, hps: (lambda fn, args, _: fn.lower(*args))(*program(runs, hps))
+    return chunk
+
+
+def _device_program(algo: Algorithm, iterations: int):
+    """One device's share of a chunk, ``blocks(runs, hps) -> (runs, metrics)``: blocks of
+    :func:`run_block` vmapped runs, mapped in sequence."""
 
     def one(st: RunState, hp: HParams, axis_name: str | None = None):
         run_algo = run_algorithm(algo, st.env)
@@ -117,7 +159,6 @@ def make_chunk(algo: Algorithm, iterations: int):
         return st, metrics
 
     def blocks(runs: RunState, hps: HParams):
-        """One device's runs: blocks of ``size`` vmapped runs, mapped in sequence."""
         n = jax.tree.leaves(hps)[0].shape[0]
         size = run_block(algo.train.run_batch, n)
         if size == 1:  # one unbatched run after another
@@ -130,28 +171,16 @@ def make_chunk(algo: Algorithm, iterations: int):
             return block((runs, hps))
         return _in_blocks(block, (runs, hps), size)
 
-    def chunk(runs: RunState, hps: HParams):
-        n_runs = jax.tree.leaves(hps)[0].shape[0]
-        devices = jax.local_devices()[: max(min(jax.local_device_count(), n_runs), 1)]
-        if len(devices) == 1:
-            return blocks(runs, hps)
-        # split the runs over the devices (padded with copies of the last run)
-        padded = _pad_to((runs, hps), -(-n_runs // len(devices)) * len(devices))
-        mesh = Mesh(np.asarray(devices), ("d",))
-        spread = jax.shard_map(
-            blocks, mesh=mesh, in_specs=P("d"), out_specs=P("d"), check_vma=False
-        )
-        return jax.tree.map(lambda a: a[:n_runs], spread(*padded))
-
-    return jax.jit(chunk)
+    return blocks
 
 
-def _pad_to(tree, total: int):
-    """Leaves padded on axis 0 to ``total`` with copies of their last entry."""
+def _pad_to(tree, total: int, xp=jnp):
+    """Leaves padded on axis 0 to ``total`` with copies of their last entry (``xp``: ``jnp``
+    inside a program, ``np`` on the host)."""
 
     def pad(a):
         extra = total - a.shape[0]
-        return a if extra == 0 else jnp.concatenate([a, jnp.repeat(a[-1:], extra, 0)])
+        return a if extra == 0 else xp.concatenate([a, xp.repeat(a[-1:], extra, 0)])
 
     return jax.tree.map(pad, tree)
 
@@ -183,7 +212,7 @@ def make_train(algo: Algorithm, eval_points: int, iterations_per_eval: int):
     metrics)`` runs ``eval_points`` chunks in one ``lax.scan`` (metrics stacked [eval_points,
     R]); ``envs`` (:func:`stack_envs`) gives each run its own environment."""
 
-    chunk = make_chunk(algo, iterations_per_eval)
+    chunk = _device_program(algo, iterations_per_eval)  # traced inside the scan: one device
 
     def train(keys: jax.Array, hps: HParams, envs: Any = None):
         runs = init_runs(algo, keys, hps, envs)
