@@ -97,7 +97,7 @@ def make_corridor(n: int = 3) -> ShieldCorridor:
 if __name__ == "__main__":
     from bicl.algos.base import HParams, TrainConfig
     from bicl.algos.bicl import BiCL
-    from bicl.training.trainer import init_runs, make_chunk, stack_hparams
+    from bicl.rl.trainer import init_runs, make_chunk, stack_hparams
 
     env = make_corridor()
     algo = BiCL(env, TrainConfig(n_envs=8, eval_every=80, warmup=256))

@@ -22,7 +22,7 @@ from scipy.stats import spearmanr
 
 from bicl.commands.compare import _load
 from bicl.errors import BiclError
-from bicl.evaluation import rollout
+from bicl.rl.evaluation import rollout
 
 
 def first_move_values(algo, st, env):

@@ -11,7 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from bicl.alignment import alignment_penalty, penalty_schedule
+from bicl.solvers.alignment import alignment_penalty, penalty_schedule
 
 SETTINGS = settings(max_examples=50, deadline=None)
 

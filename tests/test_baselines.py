@@ -18,16 +18,16 @@ from bicl.algos.base import ALGORITHMS, HParams, TrainConfig, get_algorithm
 from bicl.algos.maddpg import MADDPGConfig
 from bicl.algos.mappo import MAPPOConfig
 from bicl.algos.qmix import QMIXBaselineConfig
-from bicl.envs.graph import GraphState
-from bicl.envs.protocol import ContinuousMoves
-from bicl.envs.route import RouteState
+from bicl.tasks.graph import GraphState
+from bicl.tasks.protocol import ContinuousMoves
+from bicl.tasks.route.env import RouteState
 from bicl.errors import BiclError
-from bicl.evaluation import rollout
+from bicl.rl.evaluation import rollout
 from bicl.learners.codecs import ProductCodec
 from bicl.learners.ddpg import DDPGConfig
 from bicl.learners.ppo import PPOConfig, gae
 from bicl.learners.qmix import QMIXConfig, QMIXRecord
-from bicl.training.trainer import init_runs, make_chunk, stack_hparams
+from bicl.rl.trainer import init_runs, make_chunk, stack_hparams
 
 SMALL = (32, 32)
 
@@ -157,7 +157,7 @@ def test_qmix_baseline_mixer_is_monotonic(env_name):
 
 def test_qmix_layer_norm_choice_is_checked():
     with pytest.raises(BiclError, match="layer_norm must be auto, on or off"):
-        from bicl.training.runner import resolve
+        from bicl.experiments.runner import resolve
 
         resolve("route/N3_M3", "qmix", episodes=200, config={"qmix.layer_norm": "maybe"})
 
@@ -266,7 +266,7 @@ def test_short_training_improves_return(algo_name, env_name):
 def test_runner_run_directory(algo_name, env_name, overrides, tmp_path):
     """``bicl train --algo X`` end to end (tiny): summary fields as for Bi-CL, RL-Reward equal to
     T-Reward and R-Gap 0 (no optimiser), and a checkpoint that restores."""
-    from bicl.training import runner
+    from bicl.experiments import runner
 
     config = {
         "n_envs": 8, "eval_every": 16, "eval_episodes": 2, "batch_size": 16,
@@ -288,7 +288,7 @@ def test_runner_run_directory(algo_name, env_name, overrides, tmp_path):
 def test_onpolicy_noise_period(period):
     """``noise_period``: 1 hands ``act`` fresh step keys only; k > 1 one noise key per env for
     each block of k steps; 0 one per env for the whole episode. Different envs never share."""
-    from bicl.training.onpolicy import OnPolicyLoop
+    from bicl.rl.onpolicy import OnPolicyLoop
 
     env = bicl.make("route/N3_M3", max_steps=7)
 
@@ -374,13 +374,13 @@ def test_value_time_input(env_name):
         v0, v1 = float(ppo.value(ps.critic, s0)), float(ppo.value(ps.critic, s1))
         assert (v0 != v1) == sees, (choice, boot)
     with pytest.raises(BiclError, match="value_time must be auto, on or off"):
-        from bicl.training.runner import resolve
+        from bicl.experiments.runner import resolve
 
         resolve(env_name, "mappo", episodes=200, config={"ppo.value_time": "sometimes"})
 
 
 def test_noise_period_is_checked():
-    from bicl.training.runner import resolve
+    from bicl.experiments.runner import resolve
 
     with pytest.raises(BiclError, match="noise_period must be >= 0"):
         resolve("route/N3_M3", "mappo", episodes=200, config={"ppo.noise_period": -1})
@@ -390,7 +390,7 @@ def test_noise_period_is_checked():
 def test_qmix_lr_decay_equals_adam_at_the_scaled_rate(episode):
     """``qmix.lr_end = 0.5`` over 1000 episodes: an update at ``episode`` moves the parameters
     as a constant-rate learner at ``lr x (1 - 0.5 min(episode / 1000, 1))`` does."""
-    from bicl.transition import Transition
+    from bicl.rl.transition import Transition
 
     env = bicl.make("graph/dense_3_5/0")
     factor = 1.0 - 0.5 * min(episode / 1000, 1.0)
@@ -435,7 +435,7 @@ def test_qmix_overestimate_weight_scales_only_overestimates(sign):
     """``qmix.overestimate_weight = 0.25``: when every target lies far above Q_tot (reward
     +100) the TD loss is the plain one; when every target lies far below (reward -100) it is a
     quarter of it. Out-of-range weights are refused."""
-    from bicl.transition import Transition
+    from bicl.rl.transition import Transition
 
     env = bicl.make("graph/dense_3_5/0")
 

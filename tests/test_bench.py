@@ -10,17 +10,17 @@ import numpy as np
 import pytest
 
 import bicl
-from bicl.bench.env import (
+from bicl.tasks.route.reference import (
     NumpyRouteEnv,
     _random_actions,
     _random_inputs,
     bench_env,
     make_reference,
 )
-from bicl.bench.graph_reference import NumpyGraphEnv
+from bicl.tasks.graph.reference import NumpyGraphEnv
 from bicl.bench.solver import bench_solver, enumerate_guards, sample_states
 from bicl.cli import main
-from bicl.envs.protocol import step
+from bicl.tasks.protocol import step
 from bicl.errors import BiclError
 from bicl.solvers.lower_level import solve_guards
 

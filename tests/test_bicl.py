@@ -15,11 +15,11 @@ from hypothesis import strategies as st
 import bicl
 from bicl.algos.base import HParams, TrainConfig
 from bicl.algos.bicl import BiCL, BiCLConfig
-from bicl.envs.route import RouteState
+from bicl.tasks.route.env import RouteState
 from bicl.errors import InvalidParamError
 from bicl.learners.imitation import Imitation, ImitationConfig
-from bicl.networks import QMixer
-from bicl.training.trainer import init_runs, make_chunk, stack_hparams
+from bicl.rl.networks import QMixer
+from bicl.rl.trainer import init_runs, make_chunk, stack_hparams
 
 
 def _random_route_states(env, key, count):
@@ -217,7 +217,7 @@ def test_run_batch_blocks_agree_and_a_run_ignores_its_sweep():
 
 
 def test_run_block_sizes(monkeypatch):
-    from bicl.training import trainer
+    from bicl.rl import trainer
 
     assert [trainer.run_block(rb, 5) for rb in (-1, 1, 2, 7)] == [5, 1, 2, 5]
     monkeypatch.setattr(jax, "default_backend", lambda: "cpu")
@@ -431,7 +431,7 @@ def _one_step_game(weighting, alpha, seeds=3, steps=800, batch=128):
     their payoffs, one per seed."""
     from bicl.algos.bicl import BiCLConfig
     from bicl.learners.qmix import QMIXConfig, QMIXRecord
-    from bicl.transition import Transition
+    from bicl.rl.transition import Transition
 
     env = bicl.make("graph/dense_3_10/2")
     s0 = env.reset(jax.random.PRNGKey(0))

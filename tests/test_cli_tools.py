@@ -93,7 +93,7 @@ def test_demo_refuses_non_empty_dir(tmp_path, capsys):
 
 
 def test_demo_writes_pictures_and_summary(tmp_path, capsys, monkeypatch):
-    import bicl.envs.registry as registry
+    import bicl.tasks.registry as registry
 
     monkeypatch.setattr(registry, "list_envs", lambda: ["route/N5_M4*"])
     out = tmp_path / "demo"

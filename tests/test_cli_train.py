@@ -20,7 +20,7 @@ from test_runner import (  # noqa: F401 (compile_cache: a fixture)
 )
 
 from bicl.cli import main
-from bicl.training import runner
+from bicl.experiments import runner
 
 TINY = [
     "--set", "max_steps=15",

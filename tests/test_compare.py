@@ -1,6 +1,6 @@
 """``bicl compare`` (issue 15, item 1): the executability check on hand-built plans and as a
 property, the reward bookkeeping against plain sums, and the command end to end on a tiny run
-(its numbers checked by replaying both episodes through ``bicl.envs.protocol.step``)."""
+(its numbers checked by replaying both episodes through ``bicl.tasks.protocol.step``)."""
 
 from __future__ import annotations
 
@@ -15,16 +15,16 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from bicl.cli import main
-from bicl.compare import (
+from bicl.analysis.compare import (
     compare_rewards,
     describe_robot,
     executability,
     format_value,
     robot_leaves,
 )
-from bicl.envs.protocol import step
-from bicl.envs.registry import make
-from bicl.envs.route import RouteEnv, RouteState
+from bicl.tasks.protocol import step
+from bicl.tasks.registry import make
+from bicl.tasks.route.env import RouteEnv, RouteState
 
 ENV = "route/N3_M3"
 TINY = {
@@ -176,7 +176,7 @@ def test_robot_leaves_keep_only_per_robot_arrays():
 
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory):
-    from bicl.training.runner import train
+    from bicl.experiments.runner import train
 
     out = tmp_path_factory.mktemp("cmp") / "run"
     train(ENV, out=out, seeds=2, episodes=8, config=TINY, progress=False)
@@ -280,7 +280,7 @@ def test_compare_table_and_a_task_without_optimum(run_dir, tmp_path, capsys, mon
 
 
 def test_compare_beyond_the_limits_uses_the_shipped_plan(run_dir, tmp_path, capsys, monkeypatch):
-    import bicl.optimum as opt
+    import bicl.analysis.optimum as opt
     from bicl.errors import TooLargeError
 
     env = make(ENV)

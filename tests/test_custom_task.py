@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import bicl
-from bicl.envs.protocol import shaping as protocol_shaping
+from bicl.tasks.protocol import shaping as protocol_shaping
 
 _PATH = pathlib.Path(__file__).resolve().parents[1] / "examples" / "shield_corridor.py"
 

@@ -14,9 +14,9 @@ from hypothesis import strategies as st
 from jax.flatten_util import ravel_pytree
 
 import bicl
-from bicl.envs.route import RouteState
+from bicl.tasks.route.env import RouteState
 from bicl.learners.ddpg import DDPG, DDPGConfig, VelocityCodec, hold_plan
-from bicl.transition import Transition
+from bicl.rl.transition import Transition
 
 
 def _learner(**cfg):

@@ -18,7 +18,7 @@ SCRIPT = textwrap.dedent(
     import bicl
     from bicl.algos.base import HParams, TrainConfig
     from bicl.algos.bicl import BiCL
-    from bicl.training.trainer import init_runs, make_chunk, stack_hparams
+    from bicl.rl.trainer import init_runs, make_chunk, stack_hparams
 
     class Slow(BiCL):
         # Bi-CL whose iteration first spins for a time proportional to hp.c

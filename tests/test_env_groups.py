@@ -15,7 +15,7 @@ from bicl.algos.base import HParams, TrainConfig
 from bicl.algos.bicl import BiCL
 from bicl.errors import BiclError
 from bicl.solvers.lower_level import solve_guards
-from bicl.training.trainer import init_runs, make_chunk, stack_envs, stack_hparams
+from bicl.rl.trainer import init_runs, make_chunk, stack_envs, stack_hparams
 
 SMALL = TrainConfig(
     episodes=8,
@@ -130,7 +130,7 @@ GROUP_CONFIG = {
 
 
 def _rows(path):
-    from bicl.training.rundir import read_metrics_jsonl
+    from bicl.experiments.rundir import read_metrics_jsonl
 
     return [{k: v for k, v in r.items() if k != "wall_s"} for r in read_metrics_jsonl(path)]
 
@@ -139,7 +139,7 @@ def _rows(path):
 def group_runs(tmp_path_factory):
     """A group run (2 graphs x 2 seeds) trained for 8 episodes straight, and the same trained
     for 4 then resumed to 8."""
-    from bicl.training import runner
+    from bicl.experiments import runner
 
     root = tmp_path_factory.mktemp("group")
     kw = dict(c=1.0, seeds=2, config=GROUP_CONFIG, progress=False)
@@ -153,8 +153,8 @@ def test_group_training_resumes_bit_identically_and_reports_each_member(group_ru
     """A group run (one program): every run names its graph; the summary has one entry per
     graph with that graph's own optimum and naive team; resumed halfway it ends bit for bit as
     the uninterrupted run."""
-    from bicl.optimum import optimum_return
-    from bicl.reference import naive_team_return
+    from bicl.analysis.optimum import optimum_return
+    from bicl.analysis.reference import naive_team_return
 
     first, resumed, full = group_runs
     assert first.params_sha256 != full.params_sha256
@@ -182,8 +182,8 @@ def test_group_training_resumes_bit_identically_and_reports_each_member(group_ru
 def test_group_eval_uses_each_runs_graph(group_runs):
     """``bicl eval`` of a group run evaluates every run on its own graph: each run's T-Reward
     equals that run's checkpoint evaluated directly on its graph with the same key."""
-    from bicl.evaluation import evaluate
-    from bicl.training import runner
+    from bicl.rl.evaluation import evaluate
+    from bicl.experiments import runner
 
     out = group_runs[2].out
     ev = runner.evaluate_run_dir(out, episodes=3, seed=5)
@@ -247,9 +247,9 @@ def test_group_names_and_registered_names_with_pattern_characters():
     """A registered name that contains a pattern character (``route/N5_M4*``) is that one
     environment, never a pattern; patterns and comma lists expand in registry order without
     repeats; a part that matches nothing is an error."""
-    from bicl.envs.registry import expand, is_pattern
+    from bicl.tasks.registry import expand, is_pattern
     from bicl.errors import UnknownEnvError
-    from bicl.training.config import resolve
+    from bicl.experiments.config import resolve
 
     assert not is_pattern("route/N5_M4*") and expand("route/N5_M4*") == ["route/N5_M4*"]
     assert resolve("route/N5_M4*", episodes=200).member_names == ()

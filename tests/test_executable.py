@@ -16,12 +16,12 @@ from hypothesis import strategies as st
 
 import bicl
 from bicl.cli import main
-from bicl.compare import executability
-from bicl.envs.graph import make_graph
+from bicl.analysis.compare import executability
+from bicl.tasks.graph import make_graph
 from bicl.errors import InvalidParamError
-from bicl.executable import best_executable
-from bicl.learners.features import guard_inputs
-from bicl.optimum import exact_optimum
+from bicl.analysis.executable import best_executable
+from bicl.rl.features import guard_inputs
+from bicl.analysis.optimum import exact_optimum
 
 # 4 nodes, start 0, goal 3: a short risky edge 1-3 that node 2 can guard, a detour 0-2-3 that
 # node 1 can guard; one guardable edge per node, so a guard is "that edge or none"

@@ -18,8 +18,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import bicl
-from bicl.envs import graph_gen
-from bicl.envs.graph import (
+from bicl.tasks.graph import gen as graph_gen
+from bicl.tasks.graph import (
     CONFIGS,
     DENSITIES,
     GraphEnv,
@@ -32,7 +32,7 @@ from bicl.envs.graph import (
     make_graph,
     save_graph,
 )
-from bicl.envs.protocol import shaping, step
+from bicl.tasks.protocol import shaping, step
 from bicl.errors import InvalidParamError, UnknownEnvError
 
 SETTINGS = settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -498,7 +498,7 @@ def test_docs_json_example_loads(tmp_path):
 
 
 def test_plot_graph_writes_png(tmp_path):
-    from bicl.graph_plots import draw_graph, graph_of, plot_graph, plot_graphs
+    from bicl.tasks.graph.draw import draw_graph, graph_of, plot_graph, plot_graphs
 
     env = bicl.make("graph/sparse_3_5/0")
     g = graph_of(env)

@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 from route_reference import ref_utility
 
 import bicl
-from bicl.envs.route import RouteState, make_route
+from bicl.tasks.route.env import RouteState, make_route
 from bicl.errors import BiclError, TooLargeError
 from bicl.solvers.lower_level import exact_combinations, solve_guards
 

@@ -1,5 +1,5 @@
 """Observation models (fixed ring networks, explicit networks, sensing ranges) and the information
-loss they cause (``bicl.observability``), checked against plain loops and a brute force."""
+loss they cause (``bicl.analysis.observability``), checked against plain loops and a brute force."""
 
 from __future__ import annotations
 
@@ -14,11 +14,11 @@ from hypothesis import strategies as st
 
 import bicl
 from bicl.cli import main
-from bicl.envs.observation import ring_network
-from bicl.envs.route import RouteState, make_route
+from bicl.tasks.observation import ring_network
+from bicl.tasks.route.env import RouteState, make_route
 from bicl.errors import InvalidParamError
-from bicl.observability import imitation_bound
-from bicl.optimum import known_optimum, params_digest
+from bicl.analysis.observability import imitation_bound
+from bicl.analysis.optimum import known_optimum, params_digest
 from bicl.solvers.lower_level import solve_guards
 
 
@@ -84,7 +84,7 @@ def test_observation_is_left_out_of_the_optimum_key():
 
 
 def test_graph_file_round_trip_keeps_one_observation_model(tmp_path):
-    from bicl.envs.graph import load_graph, save_graph
+    from bicl.tasks.graph import load_graph, save_graph
 
     env = bicl.make("graph/dense_3_10/0")
     path = tmp_path / "g.json"
@@ -117,7 +117,7 @@ def test_bound_matches_a_brute_force_over_the_unobserved_robot():
     assert b.accuracy < 1.0 and b.regret > 0.0  # the check can fail
 
     # the anchors of the same call, rebuilt the same way: lattice random-team episodes
-    from bicl.observability import _lattice_team
+    from bicl.analysis.observability import _lattice_team
 
     k_team, _, _ = jax.random.split(jax.random.PRNGKey(3), 3)
     idx, slot = _lattice_team(env, space, k_team, 3)

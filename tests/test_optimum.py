@@ -14,9 +14,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import bicl
-from bicl.envs.graph import RelevantGuardsGraph, make_graph
-from bicl.envs.route import DominantGuardsRoute, RouteEnv, make_route
-from bicl.optimum import count_states, exact_optimum, is_symmetric
+from bicl.tasks.graph import RelevantGuardsGraph, make_graph
+from bicl.tasks.route.env import DominantGuardsRoute, RouteEnv, make_route
+from bicl.analysis.optimum import count_states, exact_optimum, is_symmetric
 
 # ----------------------------------------------------------------------------------------------
 # independent reference: memoised exhaustive search over *ordered* joint states, every move of
@@ -273,7 +273,7 @@ def test_non_integer_length_and_speed():
 
 
 def test_optimum_return_and_gap():
-    from bicl.optimum import optimality_gap, optimum_return
+    from bicl.analysis.optimum import optimality_gap, optimum_return
 
     env = make_route(**TINY_ROUTE)
     v = optimum_return(env)
@@ -286,7 +286,7 @@ def test_optimum_return_and_gap():
 
 
 def test_shipped_table_matches_the_solver():
-    from bicl.optimum import known_optimum, optima_table, params_digest
+    from bicl.analysis.optimum import known_optimum, optima_table, params_digest
 
     table = optima_table()
     # every key is the digest of the instance it names, so a lookup finds exactly that instance
@@ -301,7 +301,7 @@ def test_shipped_table_matches_the_solver():
 
 
 def test_reference_reports_the_optimum():
-    from bicl.reference import reference
+    from bicl.analysis.reference import reference
 
     env = make_route(**TINY_ROUTE)
     out = reference(env, jax.random.PRNGKey(0), episodes=2)
@@ -335,7 +335,7 @@ def test_command_json_and_plots(tmp_path, capsys):
     with pytest.raises(bicl.TooLargeError):
         _cli(["optimum", "route/N3_M3", "--max-states", "10"])
 
-    from bicl.optimum_plots import as_rollout, plot_optimum
+    from bicl.experiments.optimum_plots import as_rollout, plot_optimum
 
     g = tiny_graph()
     res = exact_optimum(g)
@@ -348,7 +348,7 @@ def test_command_json_and_plots(tmp_path, capsys):
 def test_shipped_plan_replays_to_the_solved_optimum(monkeypatch, capsys):
     import json
 
-    import bicl.optimum as opt
+    import bicl.analysis.optimum as opt
 
     env = bicl.make("route/N3_M3")
     res = exact_optimum(env)
@@ -426,7 +426,7 @@ def test_route_dominant_guards_keep_the_guard_value(seed, beta):
 
 
 def test_bucketing_by_option_count_keeps_the_value(monkeypatch):
-    import bicl.optimum as opt
+    import bicl.analysis.optimum as opt
 
     for env in (tiny_graph(),):  # pruned guards and per-k solvers together
         plain = exact_optimum(env)
@@ -570,7 +570,7 @@ def test_bounded_lazy_evaluation_equals_evaluating_every_pair(monkeypatch, name,
     """With the guard-value bound the DP enumerates guards only where a backup needs them: the
     same value tables at every horizon (to float32 rounding), the same plan, far fewer
     evaluations."""
-    import bicl.optimum as opt
+    import bicl.analysis.optimum as opt
 
     monkeypatch.setattr(opt, "_BUCKET_FROM", 0)  # the per-k path, where the bound is used
     env = bicl.make(name)
@@ -596,7 +596,7 @@ def test_bounded_dp_in_small_blocks_equals_one_block(monkeypatch):
     blocks of 97 pairs (across state boundaries) and lazy evaluations in blocks of 3 (this
     instance's backups make up to 15 bounds exact at once) give the tables, plan and
     evaluation count of blocks larger than the instance."""
-    import bicl.optimum as opt
+    import bicl.analysis.optimum as opt
 
     monkeypatch.setattr(opt, "_BUCKET_FROM", 0)  # the per-k path, where the bound is used
     env = bicl.make("graph/dense_3_10/1")
@@ -617,7 +617,7 @@ def test_task_without_exact_space_has_no_optimum():
     from pathlib import Path
 
     from bicl.errors import InvalidParamError
-    from bicl.optimum import optimum_return
+    from bicl.analysis.optimum import optimum_return
 
     example = Path(__file__).resolve().parents[1] / "examples" / "shield_corridor.py"
     env = bicl.make(f"{example}:make_corridor")

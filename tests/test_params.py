@@ -17,15 +17,15 @@ from hypothesis import strategies as st
 
 import bicl
 from bicl.cli import main
-from bicl.envs.graph import (
+from bicl.tasks.graph import (
     GRAPH_DEFAULTS,
     GRAPH_REQUIRED,
     GraphFormatError,
     frozen_text,
     load_graph,
 )
-from bicl.envs.params import INF_WORDS, INT32_MAX, bool_matrix, int_table, integer, matrix, number
-from bicl.envs.route import ROUTE_DEFAULTS
+from bicl.tasks.params import INF_WORDS, INT32_MAX, bool_matrix, int_table, integer, matrix, number
+from bicl.tasks.route.env import ROUTE_DEFAULTS
 from bicl.errors import InvalidParamError
 
 ROUTE = "route/N3_M3"

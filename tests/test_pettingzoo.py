@@ -11,9 +11,9 @@ from pettingzoo.test import parallel_api_test
 
 import bicl
 from bicl.adapters.pettingzoo import parallel_env
-from bicl.envs.graph import CONFIGS, DENSITIES
-from bicl.envs.protocol import step
-from bicl.envs.route import ROUTE_PRESETS
+from bicl.tasks.graph import CONFIGS, DENSITIES
+from bicl.tasks.protocol import step
+from bicl.tasks.route.env import ROUTE_PRESETS
 
 #: every built-in task: each route preset and one frozen graph of each configuration
 BUILTIN = [f"route/{k}" for k in ROUTE_PRESETS] + [

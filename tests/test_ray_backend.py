@@ -20,8 +20,8 @@ from bicl.bench.scale import bench_target, cell_fingerprint, kill_one_worker  # 
 from bicl.cli import main  # noqa: E402
 from bicl.reproduce.experiments import Settings  # noqa: E402
 from bicl.reproduce.run import run_grid  # noqa: E402
-from bicl.scale.blocks import install_run_dir, pack_dir, unpack  # noqa: E402
-from bicl.scale.ray_backend import RayBackend, worker_env  # noqa: E402
+from bicl.experiments.scale.blocks import install_run_dir, pack_dir, unpack  # noqa: E402
+from bicl.experiments.scale.ray_backend import RayBackend, worker_env  # noqa: E402
 
 SETTINGS = Settings(
     quick=True,
@@ -205,8 +205,8 @@ def test_address_needs_the_ray_backend(tmp_path, capsys):
 def test_in_process_backend_never_imports_ray():
     code = (
         "import sys, bicl.cli, bicl.commands.train, bicl.commands.reproduce, "
-        "bicl.reproduce.run, bicl.training.runner\n"
-        "from bicl.scale.cli import backend_of\n"
+        "bicl.reproduce.run, bicl.experiments.runner\n"
+        "from bicl.experiments.scale.cli import backend_of\n"
         "import argparse\n"
         "assert backend_of(argparse.Namespace(backend='local', address=None)) is None\n"
         "assert 'ray' not in sys.modules, 'ray imported'\n"

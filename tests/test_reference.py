@@ -10,9 +10,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import bicl
-from bicl.envs.protocol import step
-from bicl.envs.route import RouteState, make_route
-from bicl.reference import (
+from bicl.tasks.protocol import step
+from bicl.tasks.route.env import RouteState, make_route
+from bicl.analysis.reference import (
     greedy_guards,
     naive_team_return,
     naive_team_returns,

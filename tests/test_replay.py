@@ -12,8 +12,8 @@ from hypothesis import strategies as st
 import bicl
 from bicl.algos.base import HParams, TrainConfig
 from bicl.algos.qmix import QMIXBaseline, QMIXBaselineConfig
-from bicl.replay import make_replay, nstep_transition
-from bicl.transition import Transition
+from bicl.rl.replay import make_replay, nstep_transition
+from bicl.rl.transition import Transition
 
 
 def _transition(v=None, **fields) -> Transition:

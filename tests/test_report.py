@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from bicl.training.report import headers, run_report_markdown, table_rows
+from bicl.experiments.report import headers, run_report_markdown, table_rows
 
 
 def _baseline_summary() -> dict:

@@ -20,7 +20,7 @@ import jax
 import numpy as np
 import pytest
 
-from bicl.alignment import penalty_schedule
+from bicl.solvers.alignment import penalty_schedule
 from bicl.cli import main
 from bicl.errors import BiclError
 from bicl.reproduce import Settings, reproduce, targets
@@ -30,7 +30,7 @@ from bicl.reproduce.extras import extras_key
 from bicl.reproduce.report import build_report
 from bicl.reproduce.targets import TARGETS, order
 from bicl.reproduce.targets.table1 import claims_reduced_sensing, claims_table1
-from bicl.stats import bootstrap_ci
+from bicl.analysis.stats import bootstrap_ci
 
 SETTINGS = Settings(
     quick=True,
@@ -225,7 +225,7 @@ def _drop_wall(records):
 def _roll_back(run_dir, episode):
     """Leave ``run_dir`` as an interruption after ``episode`` does: the checkpoint of that
     episode is the latest, later ones and summary.json are gone."""
-    from bicl.training.rundir import checkpoint_name
+    from bicl.experiments.rundir import checkpoint_name
 
     ckpts = run_dir / "checkpoints"
     name = checkpoint_name(episode)
@@ -247,7 +247,7 @@ def test_rerun_skips_finished_cells_and_resumes_an_interrupted_one(grid, tmp_pat
     cell = copy / "table2" / "sparse_3_5-qmix"
     _roll_back(cell, 32)
 
-    from bicl.training import runner
+    from bicl.experiments import runner
 
     calls = []
     real_train, real_resume = runner.train, runner.resume
@@ -406,7 +406,7 @@ def test_cell_columns_cover_the_report_needs():
 
 
 def test_cli_ctrl_c_names_the_cell_and_exits_130(tmp_path, capsys, monkeypatch):
-    from bicl.training import runner
+    from bicl.experiments import runner
 
     def interrupted(*args, **kwargs):
         raise runner.TrainingInterrupted(
@@ -510,7 +510,7 @@ def test_short_budgets_scale_qmix_epsilon_for_qmix_learners_only():
     assert "qmix.eps_decay_episodes" not in Settings().train_config(6000, 6000, "bicl")
     assert "qmix.eps_decay_episodes" not in Settings().train_config(10000, 10000, "qmix")
     # the keys a cell gets are valid configuration for its algorithm
-    from bicl.training.runner import resolve
+    from bicl.experiments.runner import resolve
 
     plan = resolve(
         "graph/dense_3_5/0", "qmix", episodes=2000, config=short.train_config(2000, 10000, "qmix")
@@ -527,7 +527,7 @@ TOY_MODULE = '''
 from bicl.reproduce.claims import Claim, verdict
 from bicl.reproduce.experiments import route_cell
 from bicl.reproduce.targets.base import Target
-from bicl.training.rundir import atomic_write_text
+from bicl.experiments.rundir import atomic_write_text
 
 
 def cells(settings):

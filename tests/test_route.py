@@ -13,8 +13,8 @@ from hypothesis import strategies as st
 from route_reference import ref_utility  # tests/ is on sys.path
 
 import bicl
-from bicl.envs.protocol import episode_over, step
-from bicl.envs.route import ROUTE_PRESETS, RouteState, make_route
+from bicl.tasks.protocol import episode_over, step
+from bicl.tasks.route.env import ROUTE_PRESETS, RouteState, make_route
 from bicl.errors import BiclError, InvalidParamError, UnknownEnvError
 
 SETTINGS = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -358,7 +358,7 @@ def test_zone_features_reach_the_networks():
     trains on them to finite returns."""
     from bicl.algos.base import HParams, TrainConfig
     from bicl.algos.bicl import BiCL
-    from bicl.training.trainer import init_runs, make_chunk, stack_hparams
+    from bicl.rl.trainer import init_runs, make_chunk, stack_hparams
 
     env = bicl.make("route/N3_M3")
     assert env.obs_dim == bicl.make("route/N3_M3", zone_features=False).obs_dim + 2 * 3
@@ -482,7 +482,7 @@ def test_bad_names_and_overrides_raise_clear_errors(name, overrides, err):
 
 @jax.jit
 def _recorded(env, s, over, x, y):
-    from bicl.transition import masked_step, record
+    from bicl.rl.transition import masked_step, record
 
     ms = masked_step(env, s, over, x, y)
     tr = record(env, s, x, y, ms, None, 0.995)
@@ -528,9 +528,9 @@ def test_shaped_discounted_return_is_unshaped_minus_start_potential(seed, coef, 
 
 
 def test_shaping_counts_the_potential_as_zero_at_a_terminal_state():
-    """``bicl.envs.protocol.shaping``: ``gamma phi(s') - phi(s)``, with ``phi(s') = 0`` when the
+    """``bicl.tasks.protocol.shaping``: ``gamma phi(s') - phi(s)``, with ``phi(s') = 0`` when the
     step terminates, whatever ``s'`` is (the convention any task's potential gets)."""
-    from bicl.envs.protocol import shaping
+    from bicl.tasks.protocol import shaping
 
     env = make_route(n_robots=2, shaping_coef=0.5, zones=[])
     s, s2 = _state([10.0, 4.0]), _state([12.0, 7.0])

@@ -17,11 +17,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from bicl.alignment import penalty_schedule
+from bicl.solvers.alignment import penalty_schedule
 from bicl.errors import BiclError
-from bicl.training import runner
-from bicl.training.report import params_sha256
-from bicl.training.rundir import read_metrics_jsonl
+from bicl.experiments import runner
+from bicl.experiments.report import params_sha256
+from bicl.experiments.rundir import read_metrics_jsonl
 
 ENV = "route/N3_M3"
 OVERRIDES = {"max_steps": 15}
@@ -366,7 +366,7 @@ def test_run_directory_contents(full):
     )
     # the optimum (not in the shipped table for max_steps=15: computed, it is small)
     import bicl
-    from bicl.optimum import exact_optimum
+    from bicl.analysis.optimum import exact_optimum
 
     opt = exact_optimum(bicl.make(ENV, **OVERRIDES)).team_return
     assert ref["optimum"] == pytest.approx(opt) and summary["optimum"] == ref["optimum"]
@@ -421,7 +421,7 @@ def test_run_written_before_eval_actor_keeps_the_online_actor(full):
     """A config.json written before ``ddpg.eval_actor`` existed ran its greedy policy on the
     online actor: read back without the key it gets ``online``, not the current default;
     with the key it keeps what it says."""
-    from bicl.training.config import plan_from_config
+    from bicl.experiments.config import plan_from_config
 
     cfg = json.loads((full.out / "config.json").read_text())
     ddpg = cfg["algo"]["config"]["ddpg"]
@@ -438,7 +438,7 @@ def test_run_written_before_the_hold_late_and_stop_defaults_keeps_them_off(full)
     an opening band and reach the top speed before tanh saturates; a config.json without
     those keys ran with them off, and reads back so, whatever the defaults say."""
     from bicl.learners.ddpg import DDPGConfig
-    from bicl.training.config import plan_from_config
+    from bicl.experiments.config import plan_from_config
 
     keys = ("hold_prob", "hold_team", "hold_steps", "hold_when_stuck",
             "late_updates_per_step", "late_from_episode",
@@ -462,7 +462,7 @@ def test_run_written_before_the_hold_late_and_stop_defaults_keeps_them_off(full)
 def test_run_written_before_the_falling_graph_learning_rate_keeps_it_constant(full):
     """Bi-CL's upper-level QMIX learning rate falls to a tenth by default; a config.json
     without ``qmix.lr_end`` ran at a constant rate and reads back so."""
-    from bicl.training.config import plan_from_config
+    from bicl.experiments.config import plan_from_config
 
     cfg = json.loads((full.out / "config.json").read_text())
     qmix = cfg["algo"]["config"]["qmix"]
@@ -484,7 +484,7 @@ def test_progress_modes_and_eta(capsys):
     """The one progress class of bicl train and bicl reproduce: off prints nothing; without a
     terminal, log lines stand in for the bar; the ETA is measured from the second update on
     (the first interval includes compilation)."""
-    from bicl import progress
+    from bicl.experiments import progress
 
     off = progress.Progress(False, 10, label="x", unit="episodes")
     off.update(5, "s")
@@ -570,7 +570,7 @@ def test_non_empty_out_needs_force(full, tmp_path):
 
 
 def _random_rollout(env):
-    from bicl.evaluation import rollout
+    from bicl.rl.evaluation import rollout
 
     def act(state, key):
         k_x, k_y = jax.random.split(key)
@@ -587,7 +587,7 @@ def _random_rollout(env):
 
 def test_execution_plots(tmp_path):
     import bicl
-    from bicl.plots import plot_graph_execution, plot_route_trajectory, plot_training_curves
+    from bicl.experiments.plots import plot_graph_execution, plot_route_trajectory, plot_training_curves
 
     route = bicl.make(ENV, max_steps=20)
     png = plot_route_trajectory(route, _random_rollout(route), tmp_path / "route.png")

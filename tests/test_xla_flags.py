@@ -19,7 +19,7 @@ def flags_after_import(xla_flags: str | None) -> list[str]:
 
 
 def test_import_turns_eigen_threads_off_and_the_workers_match():
-    from bicl.scale.ray_backend import worker_env
+    from bicl.experiments.scale.ray_backend import worker_env
 
     flags = flags_after_import(None)
     assert flags.count("--xla_cpu_multi_thread_eigen=false") == 1

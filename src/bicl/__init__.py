@@ -1,8 +1,8 @@
 """bicl: Bi-level Coordination Learning for multi-robot teams, in pure JAX."""
 
 from bicl import _xla  # noqa: F401  (first: sets XLA flags before JAX starts)
-from bicl.alignment import alignment_penalty, penalty_schedule
-from bicl.envs.protocol import (
+from bicl.solvers.alignment import alignment_penalty, penalty_schedule
+from bicl.tasks.protocol import (
     ContinuousMoves,
     DiscreteMoves,
     Environment,
@@ -10,9 +10,9 @@ from bicl.envs.protocol import (
     Step,
     step,
 )
-from bicl.envs.registry import list_envs, make
+from bicl.tasks.registry import list_envs, make
 from bicl.errors import BiclError, InvalidParamError, TooLargeError, UnknownEnvError
-from bicl.optimum import OptimumResult, exact_optimum
+from bicl.analysis.optimum import OptimumResult, exact_optimum
 from bicl.solvers.lower_level import solve_guards
 
 __version__ = "0.1.0"

@@ -1,7 +1,7 @@
 """Writing files so that a reader (or a crash) never sees half of one, and the JSON they hold.
 
 Every write goes to a temporary name in the same folder and is moved into place with
-``os.replace``. Run directories (:mod:`bicl.training.rundir`), reproduction outputs, graph files
+``os.replace``. Run directories (:mod:`bicl.experiments.rundir`), reproduction outputs, graph files
 and the demo all write through here.
 """
 

@@ -36,7 +36,7 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
-from bicl.envs.protocol import ContinuousMoves, Environment, step
+from bicl.tasks.protocol import ContinuousMoves, Environment, step
 
 
 @jax.jit
@@ -67,7 +67,7 @@ def _masks(env: Environment, state):
 
 
 class BiclParallelEnv(ParallelEnv):
-    """A PettingZoo ``ParallelEnv`` over a bicl :class:`~bicl.envs.protocol.Environment`."""
+    """A PettingZoo ``ParallelEnv`` over a bicl :class:`~bicl.tasks.protocol.Environment`."""
 
     metadata = {"name": "bicl_parallel_v0", "render_modes": [], "is_parallelizable": True}
 
@@ -195,6 +195,6 @@ class BiclParallelEnv(ParallelEnv):
 
 def parallel_env(name: str, **overrides: Any) -> BiclParallelEnv:
     """A PettingZoo ``ParallelEnv`` over ``bicl.make(name, **overrides)``."""
-    from bicl.envs.registry import make
+    from bicl.tasks.registry import make
 
     return BiclParallelEnv(make(name, **overrides), name=name)

@@ -1,5 +1,5 @@
 """What the off-policy baselines (MADDPG, QMIX) share: one of the shared learners over a
-full-action codec, a FIFO replay buffer and :class:`~bicl.training.offpolicy.OffPolicyLoop`.
+full-action codec, a FIFO replay buffer and :class:`~bicl.rl.offpolicy.OffPolicyLoop`.
 
 This is Bi-CL's training loop (:mod:`bicl.algos.bicl`) without its lower and imitation levels:
 the learner picks the whole action ``(x, y)`` and is trained on the plain task reward.
@@ -15,9 +15,9 @@ import jax.numpy as jnp
 from flax import struct
 
 from bicl.algos.base import Algorithm, HParams
-from bicl.replay import replay_for
-from bicl.training.offpolicy import LoopConfig, OffPolicyLoop
-from bicl.transition import Transition, template
+from bicl.rl.replay import replay_for
+from bicl.rl.offpolicy import LoopConfig, OffPolicyLoop
+from bicl.rl.transition import Transition, template
 
 
 @struct.dataclass

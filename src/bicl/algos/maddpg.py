@@ -10,7 +10,7 @@ from __future__ import annotations
 from flax import struct
 
 from bicl.algos.baseline import OffPolicyBaseline
-from bicl.envs.protocol import ContinuousMoves
+from bicl.tasks.protocol import ContinuousMoves
 from bicl.errors import BiclError
 from bicl.learners.codecs import GumbelGuardCodec
 from bicl.learners.ddpg import DDPG, DDPGConfig

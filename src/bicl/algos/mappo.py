@@ -1,7 +1,7 @@
 """MAPPO baseline (Yu et al., 2022) in the full action space move x guard.
 
 The learner is :class:`bicl.learners.ppo.PPO` driven by
-:class:`~bicl.training.onpolicy.OnPolicyLoop`; the policy head is a codec: on continuous-move
+:class:`~bicl.rl.onpolicy.OnPolicyLoop`; the policy head is a codec: on continuous-move
 tasks (route) a Gaussian velocity followed by a categorical guard masked at that velocity
 (:class:`~bicl.learners.codecs.GaussianGuardPolicy`); on discrete-move tasks (graph) a masked
 categorical over the same move x guard options the QMIX baseline uses
@@ -18,10 +18,10 @@ import jax.numpy as jnp
 from flax import struct
 
 from bicl.algos.base import Algorithm, HParams, TrainConfig
-from bicl.envs.protocol import ContinuousMoves, Environment
+from bicl.tasks.protocol import ContinuousMoves, Environment
 from bicl.learners.codecs import CategoricalPolicy, GaussianGuardPolicy, ProductCodec
 from bicl.learners.ppo import PPO, PPOConfig
-from bicl.training.onpolicy import OnPolicyLoop
+from bicl.rl.onpolicy import OnPolicyLoop
 
 
 @struct.dataclass

@@ -127,7 +127,7 @@ def bench_scale(
     docstring. ``cpus_per_block``: each task's CPUs (default: the backend's, one per device).
     ``keep``: a folder to leave both grids in (default: a temporary one)."""
     from bicl.reproduce.run import run_grid
-    from bicl.scale.ray_backend import RayBackend
+    from bicl.experiments.scale.ray_backend import RayBackend
 
     target = bench_target(presets, algos)
     settings = Settings(

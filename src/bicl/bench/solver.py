@@ -16,9 +16,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from bicl.envs.protocol import Environment, step
+from bicl.tasks.protocol import Environment, step
 from bicl.errors import BiclError, TooLargeError
-from bicl.reference import random_moves
+from bicl.analysis.reference import random_moves
 from bicl.solvers.lower_level import solve_guards
 
 #: largest ``Y^n`` the plain-enumeration reference is run on

@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from bicl.bench.solver import sample_states
-from bicl.envs.registry import make
+from bicl.tasks.registry import make
 from bicl.errors import BiclError
 from bicl.solvers.lower_level import (
     AUTO_MAX_COMBOS,

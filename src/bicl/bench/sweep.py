@@ -12,7 +12,7 @@ import jax
 
 from bicl.algos.base import HParams
 from bicl.bench.train import timed_training
-from bicl.envs.protocol import Environment
+from bicl.tasks.protocol import Environment
 
 #: the paper's grids: Table I = 4 route presets x 5 c x 3 seeds x 6000 episodes (one sweep per
 #: preset); Table II = 8 graph configurations x 15 graphs x 3 methods x 3 seeds x 10000 episodes

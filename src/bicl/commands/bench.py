@@ -34,7 +34,7 @@ def _env_args(p) -> None:
 
 
 def _env_run(env, args) -> dict:
-    from bicl.bench.env import bench_env
+    from bicl.tasks.route.reference import bench_env
 
     return bench_env(env, batch=args.batch, steps=args.steps, reps=args.reps)
 
@@ -256,7 +256,7 @@ def _scale_args(p) -> None:
 def _scale_run(env, args) -> dict:
     from bicl.bench.scale import bench_scale
     from bicl.errors import BiclError
-    from bicl.scale.ray_backend import require_ray
+    from bicl.experiments.scale.ray_backend import require_ray
 
     require_ray()  # a missing Ray is a one-line error before the in-process half runs
     if args.seeds < 1 or args.cpus < 1 or args.eval_every < 1:

@@ -6,7 +6,7 @@ import json
 from collections.abc import Callable
 from typing import Any
 
-from bicl.envs.protocol import Environment
+from bicl.tasks.protocol import Environment
 from bicl.errors import BiclError
 
 
@@ -41,7 +41,7 @@ def parse_overrides(items: list[str] | None) -> dict[str, Any]:
 
 def make_env_from_args(name: str, sets: list[str] | None) -> Environment:
     """``bicl.make(name, **parse_overrides(sets))``; every input error is a ``BiclError``."""
-    from bicl.envs.registry import make
+    from bicl.tasks.registry import make
 
     return make(name, **parse_overrides(sets))
 

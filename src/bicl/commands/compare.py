@@ -3,7 +3,7 @@
 Per step and robot: the robot's state (the per-robot leaves of the task's state, e.g. the
 route's position or the graph's node), move ``x``, guard ``y``; per step both rewards and the
 cumulative difference (optimum minus learned). Then whether the optimum's plan is executable
-from local observations (:func:`bicl.compare.executability`). Prints a table (``--json``: one
+from local observations (:func:`bicl.analysis.compare.executability`). Prints a table (``--json``: one
 JSON object) and writes ``plots/compare.png`` under ``--out`` (default ``RUN_DIR/compare``).
 Bad input exits with code 2 and one line, writing nothing (``docs/quality.md``).
 """
@@ -53,9 +53,9 @@ def _load(run_dir: str, k: int):
     """The run's algorithm, learner state, the environment to solve and its identity."""
     import jax
 
-    from bicl.training.config import describe_run
-    from bicl.training.runner import load_run
-    from bicl.training.trainer import run_algorithm
+    from bicl.experiments.config import describe_run
+    from bicl.experiments.runner import load_run
+    from bicl.rl.trainer import run_algorithm
 
     plan, runs, history, _ = load_run(run_dir)
     info = plan.run_info
@@ -76,7 +76,7 @@ def _optimum(env, with_values: bool = False):
     None, why)`` when it is too large to solve here but the shipped table holds its plan;
     ``(None, None, why)`` when the task has none or it is too large."""
     from bicl.errors import TooLargeError
-    from bicl.optimum import exact_optimum, optimum_with_values, shipped_optimum
+    from bicl.analysis.optimum import exact_optimum, optimum_with_values, shipped_optimum
 
     try:
         if with_values:
@@ -93,7 +93,7 @@ def _plot(cmp, with_optimum: bool, path: Path, title: str) -> Path:
     minus learned (bottom; without an optimum: the learned rewards), written atomically."""
     import numpy as np
 
-    from bicl.plots import plt
+    from bicl.experiments.plots import plt
 
     steps = np.arange(len(cmp.b_cum))  # step t as in the table: its reward, the sum up to it
     fig, (top, bottom) = plt.subplots(2, 1, figsize=(8.0, 6.0), sharex=True)
@@ -127,7 +127,7 @@ def _plot(cmp, with_optimum: bool, path: Path, title: str) -> Path:
 
 def _cells(ep, t: int, i: int) -> list[str]:
     """Robot ``i``'s state, move and guard at step ``t`` of an episode (blank once over)."""
-    from bicl.compare import describe_robot, format_value
+    from bicl.analysis.compare import describe_robot, format_value
 
     if ep is None or t > ep.steps:
         return ["", "", ""]
@@ -139,7 +139,7 @@ def _cells(ep, t: int, i: int) -> list[str]:
 
 def _steps_json(opt, learned, cmp, n_robots: int) -> list[dict]:
     """The per-step rows of ``--json``: both robots' cells, rewards, cumulative difference."""
-    from bicl.compare import describe_robot
+    from bicl.analysis.compare import describe_robot
 
     def robot(ep, t, i):
         if ep is None or t > ep.steps:
@@ -172,8 +172,8 @@ def run(args) -> int:
 
     import jax
 
-    from bicl.compare import compare_rewards, episode_from_rollout, executability, observations
-    from bicl.evaluation import rollout
+    from bicl.analysis.compare import compare_rewards, episode_from_rollout, executability, observations
+    from bicl.rl.evaluation import rollout
 
     # greedy moves and guards, as T-Reward executes them; the key only matters for a random start
     ro = jax.jit(lambda st, k: rollout(algo.env, algo.decentralised_policy(st), k))(
@@ -184,7 +184,7 @@ def run(args) -> int:
     res, tables, why = _optimum(env, with_values=args.executable)
     opt = exe = exe_eta = best = best_missing = None
     if res is not None:
-        from bicl.optimum_plots import as_rollout
+        from bicl.experiments.optimum_plots import as_rollout
 
         oro = as_rollout(env, res)
         opt = episode_from_rollout(env, oro)
@@ -196,7 +196,7 @@ def run(args) -> int:
                 f"the optimum's plan is the shipped table's, too large to solve here: {why}"
             )
         elif args.executable:
-            from bicl.executable import best_executable
+            from bicl.analysis.executable import best_executable
 
             best = best_executable(env, solved=(res, tables))
     # without an optimum the optimum's side is zeros and nothing shows it

@@ -57,9 +57,9 @@ def run(args) -> int:
 
     from bicl.bench.solver import bench_solver
     from bicl.commands.common import console
-    from bicl.envs.registry import list_envs, make
-    from bicl.plots import plot_route_layout
-    from bicl.reference import reference
+    from bicl.tasks.registry import list_envs, make
+    from bicl.experiments.plots import plot_route_layout
+    from bicl.analysis.reference import reference
     from bicl.solvers.lower_level import MAX_EXACT_COMBOS, exact_combinations
 
     con = console()
@@ -109,7 +109,7 @@ def run(args) -> int:
             "picture": picture.name,
         }
     atomic_write_json(out / "summary.json", summary)
-    from bicl.plots import plot_comm_networks
+    from bicl.experiments.plots import plot_comm_networks
 
     networks = {
         n: make(n).params.comm_graph for n in names if make(n).params.comm_graph is not None

@@ -11,7 +11,7 @@ import json
 from rich.table import Table
 
 from bicl.commands.common import console
-from bicl.training.runner import evaluate_run_dir
+from bicl.experiments.runner import evaluate_run_dir
 
 
 def add_parser(subparsers) -> None:

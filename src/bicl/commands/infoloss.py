@@ -46,11 +46,11 @@ def add_parser(subparsers) -> None:
 def measure(env, with_optimum: bool = True, fit_steps: int = 1000, **kw) -> dict:
     """The JSON-ready measurement of ``bicl infoloss`` for ``env`` (``kw``: episodes, draws)."""
     from bicl.errors import TooLargeError
-    from bicl.observability import imitation_bound, observed_teammates
+    from bicl.analysis.observability import imitation_bound, observed_teammates
 
     optimum, why = None, None
     if with_optimum:
-        from bicl.optimum import exact_optimum
+        from bicl.analysis.optimum import exact_optimum
 
         try:  # a minute, not hours: a larger instance is measured on random-team anchors only
             optimum = exact_optimum(env, **OPTIMUM_LIMITS)

@@ -9,7 +9,7 @@ from bicl.commands.common import add_set_argument, make_env_from_args
 
 def add_parser(subparsers) -> None:
     """Register ``bicl optimum``."""
-    from bicl.optimum import MAX_EVALS, MAX_PAIRS, MAX_STATES
+    from bicl.analysis.optimum import MAX_EVALS, MAX_PAIRS, MAX_STATES
 
     p = subparsers.add_parser(
         "optimum",
@@ -58,7 +58,7 @@ def run(args) -> int:
         raise BiclError(f"--max-nodes must be >= 1, got {args.max_nodes}")
     env = make_env_from_args(args.env, args.sets)
     from bicl.errors import TooLargeError
-    from bicl.optimum import exact_optimum, optimum_with_values, shipped_optimum
+    from bicl.analysis.optimum import exact_optimum, optimum_with_values, shipped_optimum
 
     limits = {
         "max_states": args.max_states,
@@ -82,12 +82,12 @@ def run(args) -> int:
         shipped = True
     exe = None
     if args.executable:
-        from bicl.executable import MAX_NODES, best_executable
+        from bicl.analysis.executable import MAX_NODES, best_executable
 
         exe = best_executable(env, max_nodes=args.max_nodes or MAX_NODES, solved=(res, tables))
     plot = None
     if args.plot:
-        from bicl.optimum_plots import plot_optimum
+        from bicl.experiments.optimum_plots import plot_optimum
 
         drawn = plot_optimum(env, res, args.plot)
         plot = None if drawn is None else str(drawn)

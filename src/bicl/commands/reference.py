@@ -41,8 +41,8 @@ def run(args) -> int:
 
     import jax
 
-    from bicl.optimum import known_optimum
-    from bicl.reference import reference
+    from bicl.analysis.optimum import known_optimum
+    from bicl.analysis.reference import reference
 
     known = known_optimum(env)
     result = {

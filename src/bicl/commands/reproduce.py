@@ -18,7 +18,7 @@ import os
 from pathlib import Path
 
 from bicl.errors import BiclError
-from bicl.scale.cli import add_backend_arguments, backend_of
+from bicl.experiments.scale.cli import add_backend_arguments, backend_of
 
 
 def add_parser(subparsers) -> None:
@@ -108,7 +108,7 @@ def run(args) -> int:
 
     from bicl.reproduce import Settings, reproduce
     from bicl.reproduce.run import use_backend
-    from bicl.training.runner import TrainingInterrupted
+    from bicl.experiments.runner import TrainingInterrupted
 
     for name in ("seeds", "episodes", "graphs"):
         v = getattr(args, name)

@@ -24,10 +24,10 @@ import distrax
 import jax
 import jax.numpy as jnp
 
-from bicl.envs.protocol import ContinuousMoves, Environment
+from bicl.tasks.protocol import ContinuousMoves, Environment
 from bicl.learners.ddpg import VelocityCodec
 from bicl.learners.qmix import velocity_levels
-from bicl.networks import masked_logits
+from bicl.rl.networks import masked_logits
 
 
 class GumbelGuardCodec:
@@ -110,7 +110,7 @@ class ProductCodec:
     Move options: discrete-move tasks use their moves (``k`` = the move, masked by
     ``move_mask``); continuous-move tasks use ``levels`` velocities evenly spaced over
     ``[low, high]`` (default 7; with ``v_max = 3`` these are the integer speeds -3..3, the ones
-    the exact optimum of :mod:`bicl.optimum` uses), all valid.
+    the exact optimum of :mod:`bicl.analysis.optimum` uses), all valid.
 
     Assumption (holds for the route and graph tasks): robot ``i``'s guard feasibility depends on
     the state and its *own* move ``x^i`` only, so the mask of option ``(k, g)`` is

@@ -21,11 +21,11 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from bicl.envs.protocol import ContinuousMoves, Environment
-from bicl.learners.features import critic_state, on_off_auto
-from bicl.networks import MLP, PerRobot, Shared, lr_factor, scale_updates, soft_update
-from bicl.replay import discount
-from bicl.transition import Transition
+from bicl.tasks.protocol import ContinuousMoves, Environment
+from bicl.rl.features import critic_state, on_off_auto
+from bicl.rl.networks import MLP, PerRobot, Shared, lr_factor, scale_updates, soft_update
+from bicl.rl.replay import discount
+from bicl.rl.transition import Transition
 
 
 class DDPGCodec(Protocol):
@@ -179,7 +179,7 @@ class DDPGConfig:
     # and actor / target updates every ``policy_delay`` critic updates
     twin_critic: bool = struct.field(pytree_node=False, default=True)
     policy_delay: int = struct.field(pytree_node=False, default=2)
-    # n-step TD targets for the critics (1 = one-step); see bicl.replay.nstep_transition
+    # n-step TD targets for the critics (1 = one-step); see bicl.rl.replay.nstep_transition
     n_step: int = struct.field(pytree_node=False, default=1)
     # TD3's target policy smoothing: Gaussian noise of this std (fraction of the velocity
     # range), clipped to +-target_noise_clip, on the target actors' velocities in the TD

@@ -17,10 +17,10 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from bicl.envs.protocol import Environment
-from bicl.learners.features import critic_state, on_off_auto
-from bicl.networks import MLP, PerRobot
-from bicl.transition import Transition
+from bicl.tasks.protocol import Environment
+from bicl.rl.features import critic_state, on_off_auto
+from bicl.rl.networks import MLP, PerRobot
+from bicl.rl.transition import Transition
 
 
 class PPOCodec(Protocol):
@@ -212,7 +212,7 @@ class PPO:
 
     def update(self, ps: PPOState, traj: Transition, key: jax.Array):
         """``epochs x minibatches`` clipped-surrogate and value steps on one batch of episodes
-        (a time-major :class:`~bicl.transition.Transition` whose ``extra`` is what
+        (a time-major :class:`~bicl.rl.transition.Transition` whose ``extra`` is what
         :meth:`sample` returned). Returns the new state and mean losses."""
         c = self.cfg
         adv, target = self.advantages(ps, traj)

@@ -18,9 +18,9 @@ import numpy as np
 import optax
 from flax import struct
 
-from bicl.envs.protocol import ContinuousMoves, DiscreteMoves, Environment
-from bicl.learners.features import critic_state, on_off_auto
-from bicl.networks import (
+from bicl.tasks.protocol import ContinuousMoves, DiscreteMoves, Environment
+from bicl.rl.features import critic_state, on_off_auto
+from bicl.rl.networks import (
     MLP,
     PerRobot,
     QMixer,
@@ -29,8 +29,8 @@ from bicl.networks import (
     scale_updates,
     soft_update,
 )
-from bicl.replay import discount
-from bicl.transition import Transition
+from bicl.rl.replay import discount
+from bicl.rl.transition import Transition
 
 
 class QMIXCodec(Protocol):
@@ -47,7 +47,7 @@ class QMIXCodec(Protocol):
 
 def velocity_levels(space: ContinuousMoves, levels: int) -> jax.Array:
     """float32[levels]: velocities evenly spaced over ``[low, high]`` (with ``v_max = 3`` and 7
-    levels, the integer speeds -3..3 that the exact optimum of :mod:`bicl.optimum` uses)."""
+    levels, the integer speeds -3..3 that the exact optimum of :mod:`bicl.analysis.optimum` uses)."""
     if levels < 2:
         raise ValueError(f"velocity levels must be >= 2, got {levels}")
     # float64 grid, then float32: jnp.linspace in float32 misses e.g. -1 by one ulp
@@ -94,7 +94,7 @@ class QMIXConfig:
     eps_decay_episodes: int = struct.field(pytree_node=False, default=3000)
     grad_clip: float = struct.field(pytree_node=False, default=10.0)
     updates_per_step: int = struct.field(pytree_node=False, default=2)  # when TrainConfig says 0
-    # n-step TD targets (1 = one-step Q-learning; see bicl.replay.nstep_transition): on
+    # n-step TD targets (1 = one-step Q-learning; see bicl.rl.replay.nstep_transition): on
     # dense_3_10 graph 2, 2000 episodes, Bi-CL's T-Reward per seed was -30/-30/-32 at n = 1,
     # -19.5/-16.8/-13.8 at n = 5 and -18.3/-32.5/-24.3 at n = 10 (docs/baselines.md)
     n_step: int = struct.field(pytree_node=False, default=5)
@@ -115,7 +115,7 @@ class QMIXConfig:
     overestimate_weight: float = struct.field(pytree_node=False, default=1.0)
     # n-step windows end before a step where some robot took an exploratory (non-greedy)
     # option, as Watkins's Q(lambda) cuts its trace: the targets are then the greedy team's
-    # returns, not returns mixed with teammates' random moves (bicl.replay.nstep_transition)
+    # returns, not returns mixed with teammates' random moves (bicl.rl.replay.nstep_transition)
     cut_at_exploration: bool = struct.field(pytree_node=False, default=False)
     # team exploration: on top of each robot's own epsilon draw, with probability
     # team_explore x epsilon a step is one joint exploratory step: every robot draws a random
@@ -291,7 +291,7 @@ class QMIX:
         return self.codec.decode(self.env, state, a), record
 
     def window_cut(self):
-        """The n-step replay's ``cut`` (:func:`bicl.replay.nstep_transition`): the sampled
+        """The n-step replay's ``cut`` (:func:`bicl.rl.replay.nstep_transition`): the sampled
         window's exploratory steps when ``cut_at_exploration``, else None."""
         if not self.cfg.cut_at_exploration:
             return None

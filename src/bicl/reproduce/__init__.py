@@ -49,7 +49,7 @@ def reproduce(
     every cell with results, cached in ``OUT/extras.json``, then handed to the report) default to
     on for full runs and off for ``quick`` ones, which use the cache as it stands;
     ``report_only`` trains nothing and rebuilds the reports from the cells already there;
-    ``backend`` trains the cells elsewhere (a ``bicl.scale.ray_backend.RayBackend``,
+    ``backend`` trains the cells elsewhere (a ``bicl.experiments.scale.ray_backend.RayBackend``,
     `docs/scale.md`; None: in this process).
     Returns ``{"grid": GridResult | None, "report": build_report's result, "info": the
     invocation record}``. Raises ``BiclError`` for bad input or missing algorithms before
@@ -59,7 +59,7 @@ def reproduce(
     from bicl.reproduce.report import build_report
     from bicl.reproduce.run import finished_cells, run_grid
     from bicl.reproduce.targets import check_algorithms
-    from bicl.training.rundir import atomic_write_json
+    from bicl.experiments.rundir import atomic_write_json
 
     settings = settings or Settings()
     targets = targets_of(target)

@@ -3,7 +3,7 @@ targets (:mod:`bicl.reproduce.targets`, `docs/reproduce.md`) share.
 
 A **target** (``table1``, ``fig-alignment``, ``fig-route-baselines``, ``table2``; one module each
 under :mod:`bicl.reproduce.targets`) is a list of **cells**; one cell is one
-:func:`bicl.training.runner.train` call, i.e. one vmapped, compiled program over ``seeds x c``
+:func:`bicl.experiments.runner.train` call, i.e. one vmapped, compiled program over ``seeds x c``
 runs of one algorithm on one environment. A target builds its cells from :class:`Settings`
 (``Target.cells``); nothing here trains or writes anything.
 
@@ -33,7 +33,7 @@ import json
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from bicl.envs.registry import expand
+from bicl.tasks.registry import expand
 from bicl.errors import BiclError
 
 #: the c the paper uses for Bi-CL in the baseline comparisons ("the R-Gaps are small")
@@ -172,7 +172,7 @@ class Cell:
         return self.seeds * len(self.c) * len(self.envs)
 
     def train_kwargs(self) -> dict[str, Any]:
-        """Keyword arguments of :func:`bicl.training.runner.train` (without ``out``)."""
+        """Keyword arguments of :func:`bicl.experiments.runner.train` (without ``out``)."""
         return {
             "env": self.env,
             "algo": self.algo,

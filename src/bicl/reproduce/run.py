@@ -1,6 +1,6 @@
 """The grid driver: run every cell of one or more targets into ``OUT/<target>/<cell>/``.
 
-One cell = one :func:`bicl.training.runner.train` call = one vmapped, compiled program over the
+One cell = one :func:`bicl.experiments.runner.train` call = one vmapped, compiled program over the
 cell's ``seeds x c`` runs. Before anything trains, every cell is classified (:func:`plan`):
 
 * **done**: its directory holds a finished run with the requested settings (``config.json``
@@ -10,7 +10,7 @@ cell's ``seeds x c`` runs. Before anything trains, every cell is classified (:fu
   ``fig-route-baselines`` and Table I's five-``c`` cells) has finished, or runs earlier in this
   grid: its run directory serves this cell too, nothing trains;
 * **resume**: a run with the requested settings stopped early (interrupted, or a smaller
-  ``--episodes`` before): continued with :func:`bicl.training.runner.resume`, which ends
+  ``--episodes`` before): continued with :func:`bicl.experiments.runner.resume`, which ends
   bit-identical to an uninterrupted run;
 * **new** (or **restart**: a directory left without any checkpoint): trained from scratch;
 * **conflict**: the directory holds a run with *other* settings: an error before anything runs,
@@ -39,10 +39,12 @@ from pathlib import Path
 from typing import Any
 
 from bicl.errors import BiclError
-from bicl.progress import Progress
+from bicl.experiments.progress import Progress
 from bicl.reproduce.experiments import NO_C, Cell, Settings
 from bicl.reproduce.targets import Target, all_cells
-from bicl.training.rundir import RUN_FORMAT
+from bicl.experiments import runner
+from bicl.experiments.rundir import RUN_FORMAT, atomic_write_json, to_jsonable
+from bicl.experiments.scale.blocks import Block, install_run_dir, resume_block
 
 
 @dataclasses.dataclass
@@ -64,8 +66,6 @@ class CellPlan:
 
 
 def _jsonable(value: Any) -> Any:
-    from bicl.training.rundir import to_jsonable
-
     return json.loads(json.dumps(to_jsonable(value)))
 
 
@@ -227,7 +227,7 @@ def _last_episode(metrics: Path) -> int | None:
 
 
 class GridProgress:
-    """One :class:`bicl.progress.Progress` bar over the whole grid, in run-episodes.
+    """One :class:`bicl.experiments.progress.Progress` bar over the whole grid, in run-episodes.
 
     ``watch(plan, run_dir)`` starts a thread that follows the cell's ``metrics.jsonl``;
     ``finish_cell`` stops it and books the cell as complete.
@@ -301,8 +301,6 @@ class GridResult:
 
 def _write_manifests(out: Path, targets: Sequence[Target], records: list[dict], settings) -> None:
     """``OUT/<target>/grid.json``: the settings and what each cell of this invocation did."""
-    from bicl.training.rundir import atomic_write_json
-
     for t in targets:
         atomic_write_json(
             out / t.name / "grid.json",
@@ -324,7 +322,7 @@ _BACKEND: contextvars.ContextVar[Any] = contextvars.ContextVar("bicl_grid_backen
 @contextlib.contextmanager
 def use_backend(backend: Any) -> Iterator[None]:
     """Within the block, :func:`run_grid` trains on ``backend`` (e.g. a
-    :class:`bicl.scale.ray_backend.RayBackend`; None: in this process)."""
+    :class:`bicl.experiments.scale.ray_backend.RayBackend`; None: in this process)."""
     token = _BACKEND.set(backend)
     try:
         yield
@@ -358,7 +356,7 @@ def run_grid(
     """Train every cell of ``targets`` into ``out`` (see the module docstring).
 
     ``backend`` (default: :func:`use_backend`'s, else None = in this process) runs the cells
-    elsewhere, as blocks: :func:`bicl.scale.grid.run_plans`, which writes the same run
+    elsewhere, as blocks: :func:`run_plans`, which writes the same run
     directories (``docs/scale.md``).
 
     A cell that diverges (``TrainingDiverged``) or fails with any other error is recorded (the
@@ -366,8 +364,6 @@ def run_grid(
     it. Ctrl-C stops after saving the active cell's checkpoint (``TrainingInterrupted``
     propagates, naming the cell: running the same command again resumes it).
     """
-    from bicl.training import runner
-
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise BiclError(f"--out {out} exists and is not a directory")
@@ -379,8 +375,6 @@ def run_grid(
             runner.resolve(**p.cell.train_kwargs())
     backend = backend if backend is not None else _BACKEND.get()
     if backend is not None:
-        from bicl.scale.grid import run_plans
-
         return run_plans(plans, targets, settings, out, same, backend, progress)
     bar = GridProgress(plans, progress)
     records: list[dict] = []
@@ -436,6 +430,106 @@ def run_grid(
         bar.close()
         if records:
             _write_manifests(out, targets, records, settings)
+    return GridResult(
+        records=records, wall_s=time.perf_counter() - t0, diverged=diverged, failed=failed
+    )
+
+
+# ---- on a backend (``bicl reproduce --backend ray``) ------------------------------------------
+# :func:`run_plans` is the backend's half of :func:`run_grid`, which has classified and
+# validated every cell already. Every cell to train (new, restart, resume) is submitted at once,
+# one block each; the backend runs as many at a time as the cluster holds. As each ends, the
+# driver installs its run directory (:func:`bicl.experiments.scale.blocks.install_run_dir`) and
+# rewrites ``grid.json``; cells served by another cell (``reuse``) are checked at the end, when
+# their providers have finished. The records are those of the in-process grid, in the same
+# order, plus ``worker`` (host:pid); ``wall_s`` is the worker's. Ctrl-C cancels the cells still
+# running (a running cell starts again next time: its worker's progress is not kept) and keeps
+# the finished ones.
+
+TRAINS = ("new", "restart", "resume")
+
+
+def cell_block(p: CellPlan, run_dir: Path) -> Block:
+    """The block that trains (or continues) cell ``p`` into ``run_dir``."""
+    if p.status == "resume":
+        return resume_block(run_dir, p.cell.episodes)
+    return Block(mode="train", shown_as=str(run_dir), kwargs=p.cell.train_kwargs())
+
+
+def _failure(err: BaseException) -> tuple[str, str]:
+    """(one-line message, traceback text) of a cell's error; Ray's own errors carry the
+    worker's traceback in their text."""
+    text = str(err).strip()
+    first = text.splitlines()[0] if text else ""
+    tb = "".join(traceback.format_exception(err))
+    return f"{type(err).__name__}: {first}", tb
+
+
+def run_plans(
+    plans: Sequence[CellPlan],
+    targets: Sequence[Target],
+    settings: Settings,
+    out: Path,
+    same: dict[str, list],
+    backend: Any,
+    progress: bool,
+) -> GridResult:
+    """Train ``plans``' cells on ``backend`` into ``out`` (see the module docstring)."""
+    records = [cell_record(p) for p in plans]
+    finished: set[int] = set()
+    diverged: dict[str, str] = {}
+    failed: dict[str, str] = {}
+    bar = GridProgress(plans, progress)
+    t0 = time.perf_counter()
+    backend.start()
+    handles: dict[Any, int] = {}
+    try:
+        for i, p in enumerate(plans):
+            if p.status not in TRAINS:
+                continue
+            handles[backend.submit(cell_block(p, out / p.cell.path), name=p.cell.path)] = i
+            bar.message(
+                f"[{i + 1}/{len(plans)}] {p.cell.path}: {p.status}"
+                + (f" from episode {p.done_episodes}" if p.status == "resume" else "")
+                + f" ({p.cell.runs} runs x {p.cell.episodes} episodes), on {backend.name}"
+            )
+        for handle, result, error in backend.as_completed(list(handles)):
+            i = handles.pop(handle)
+            p, record = plans[i], records[i]
+            if error is not None:
+                status = "failed"
+                failed[p.cell.path], record["traceback"] = _failure(error)
+                record["error"] = failed[p.cell.path]
+            else:
+                install_run_dir(out / p.cell.path, result.files, result.dirs)
+                status = result.status
+                if status == "diverged":
+                    diverged[p.cell.path] = record["error"] = result.error
+                record["wall_s"] = result.wall_s
+                record["worker"] = f"{result.host}:{result.pid}"
+            record["status"] = status if p.status != "resume" else f"resumed, {status}"
+            finished.add(i)
+            bar.finish_cell(p, record["wall_s"], status)
+            _write_manifests(out, targets, [records[j] for j in sorted(finished)], settings)
+    except KeyboardInterrupt:
+        backend.cancel(list(handles))
+        for i in handles.values():
+            records[i]["status"] = "interrupted"
+            finished.add(i)
+        _write_manifests(out, targets, [records[j] for j in sorted(finished)], settings)
+        bar.close()
+        raise runner.TrainingInterrupted(
+            f"interrupted with {len(handles)} cells running on {backend.name}; the "
+            f"{len(finished) - len(handles)} that finished are written"
+        ) from None
+    for i, p in enumerate(plans):  # now that every provider has finished
+        if p.status == "reuse" and locate(p.cell, out, settings, same[p.cell.path]) is None:
+            records[i]["status"] = "missing"  # its provider diverged or failed
+        if p.status in ("done", "reuse"):
+            bar.message(f"[{i + 1}/{len(plans)}] {p.cell.path}: {records[i]['status']}")
+    bar.close()
+    if records:
+        _write_manifests(out, targets, records, settings)
     return GridResult(
         records=records, wall_s=time.perf_counter() - t0, diverged=diverged, failed=failed
     )

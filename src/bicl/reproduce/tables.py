@@ -9,7 +9,7 @@ import math
 from collections.abc import Sequence
 from pathlib import Path
 
-from bicl.training.rundir import atomic_write_json, atomic_write_text
+from bicl.experiments.rundir import atomic_write_json, atomic_write_text
 
 
 def csv_text(rows: Sequence[dict], columns: Sequence[str]) -> str:

@@ -28,8 +28,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from bicl.alignment import alignment_penalty
-from bicl.envs.protocol import Environment
+from bicl.solvers.alignment import alignment_penalty
+from bicl.tasks.protocol import Environment
 from bicl.errors import InvalidParamError, TooLargeError
 
 #: Largest number of joint combinations the exact solver enumerates per state.

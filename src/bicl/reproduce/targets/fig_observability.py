@@ -38,7 +38,7 @@ COLUMNS = (
 
 def cells(settings: Settings):
     """One Bi-CL cell per neighbour count on the study's preset (``route/N5_M4``)."""
-    from bicl.envs.registry import make
+    from bicl.tasks.registry import make
 
     preset = check_preset(settings.observability_preset)
     out = []
@@ -65,7 +65,7 @@ def _band(rows: Sequence[dict], metric: str) -> tuple[list, list, list]:
 
 def plot_observability(table: Sequence[dict], path: Path) -> Path | None:
     """Two panels against observed teammates: T-Reward and R-Gap, a line per c with CIs."""
-    from bicl import plots
+    from bicl.experiments import plots
 
     if not table:
         return None

@@ -1,0 +1,1 @@
+"""bicl.analysis."""

@@ -1,0 +1,1 @@
+"""bicl.tasks.route."""
