@@ -14,8 +14,8 @@ from bicl.tasks.registry import list_envs, make
 from bicl.errors import BiclError, InvalidParamError, TooLargeError, UnknownEnvError
 from bicl.analysis.optimum import OptimumResult, exact_optimum
 from bicl.solvers.lower_level import solve_guards
+from bicl.version import __version__ as __version__
 
-__version__ = "0.1.0"
 
 __all__ = [
     "BiclError",

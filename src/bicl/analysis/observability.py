@@ -35,6 +35,7 @@ from bicl.tasks.protocol import Environment, ExactSpace
 from bicl.rl.evaluation import rollout
 from bicl.learners.imitation import Imitation, ImitationConfig
 from bicl.solvers.lower_level import solve_guards
+from bicl.analysis.optimum import as_rollout
 
 __all__ = ["ImitationBound", "imitation_bound", "observed_teammates"]
 
@@ -93,8 +94,6 @@ def _lattice_team(env: Environment, space: ExactSpace, key: jax.Array, episodes:
 
 def _optimum_anchors(env: Environment, space: ExactSpace, result):
     """Anchors along the exact optimum's plan (its states are lattice states)."""
-    from bicl.experiments.optimum_plots import as_rollout
-
     ro = as_rollout(env, result)
     steps = result.steps
     idx = jax.vmap(space.local_index)(ro.states)[:steps]

@@ -50,9 +50,22 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from bicl.tasks.protocol import Environment, ExactSpace, step
+from bicl.tasks.protocol import Environment
 from bicl.errors import InvalidParamError, TooLargeError
+from bicl.rl.evaluation import Rollout
 from bicl.solvers.lower_level import solve_guards
+from bicl.analysis.optimum_space import (
+    ValueTables,
+    count_states,
+    enumerate_states,
+    is_symmetric,
+    padded,
+    pair_counts,
+    play,
+    replay,
+    space_for,
+    valid_moves,
+)
 
 #: default limits, sized so the largest instance allowed runs in a few minutes on two CPU cores
 MAX_STATES = 2_000_000
@@ -109,141 +122,6 @@ class OptimumResult:
         return out
 
 
-# --------------------------------------------------------------------------------------------
-# per-task discretisation (the task's own ``exact_space``)
-
-
-def _space_for(env: Environment) -> ExactSpace:
-    space = env.exact_space()
-    if space is None:
-        raise InvalidParamError(
-            f"no exact optimum for {type(env).__name__}: the task defines no exact_space()"
-        )
-    return space
-
-
-# --------------------------------------------------------------------------------------------
-# symmetry
-
-
-def is_symmetric(env: Environment, space: ExactSpace | None = None, n_samples: int = 16) -> bool:
-    """Whether permuting robots (with their moves and guards) leaves the utility, the goal bonus,
-    the successor, the guard mask and arrival permuted alike, on random valid samples.
-
-    A numerical check (seeded, ``n_samples`` draws), not a proof; it catches tasks with
-    robot-specific parameters, which is what the DP's state reduction must not meet.
-    """
-    space = space or _space_for(env)
-    n = env.n_robots
-    if n == 1:
-        return True
-    rng = np.random.default_rng(0)
-
-    def outcome(idx, x, y):
-        s = space.make_state(idx)
-        nxt = env.transition(s, x)
-        scal = jnp.stack([env.utility(s, x, y), env.goal_bonus(s, nxt)])
-        return scal, space.local_index(nxt), env.guard_mask(s, x), env.arrived(s)
-
-    outcome = jax.jit(outcome)
-    for _ in range(n_samples):
-        idx = rng.integers(0, len(space.values), n)
-        slot = [rng.choice(np.flatnonzero(space.move_ok[v])) for v in idx]
-        x = jnp.asarray(space.move_cand[idx, slot])
-        idx = jnp.asarray(idx, jnp.int32)
-        mask = np.asarray(env.guard_mask(space.make_state(idx), x))
-        y = jnp.asarray([rng.choice(np.flatnonzero(m)) for m in mask], jnp.int32)
-        perm = rng.permutation(n)
-        a = [np.asarray(v) for v in outcome(idx, x, y)]
-        b = [np.asarray(v) for v in outcome(idx[perm], x[perm], y[perm])]
-        if not np.allclose(a[0], b[0], rtol=1e-5, atol=1e-5):
-            return False
-        if not all(np.array_equal(u[perm], w) for u, w in zip(a[1:], b[1:], strict=True)):
-            return False
-    return True
-
-
-# --------------------------------------------------------------------------------------------
-# the DP
-
-
-def _padded(fn, batch: int, idx: np.ndarray, xs: np.ndarray):
-    """``fn(idx, xs)`` on exactly ``batch`` rows (padded by repeating row 0), cut back."""
-    take = len(idx)
-    pad = batch - take
-    out = fn(
-        jnp.asarray(np.concatenate([idx, np.repeat(idx[:1], pad, 0)])),
-        jnp.asarray(np.concatenate([xs, np.repeat(xs[:1], pad, 0)])),
-    )
-    return jax.tree.map(lambda a: np.asarray(a)[:take], out)
-
-
-def count_states(p_local: int, n: int, symmetric: bool = True) -> int:
-    """Joint states over ``p_local`` per-robot states: multisets when symmetric, else tuples."""
-    return math.comb(p_local + n - 1, n) if symmetric else p_local**n
-
-
-def _enumerate_states(p_local: int, n: int, symmetric: bool) -> np.ndarray:
-    """int[S, n] joint local-state tuples, lexicographic (so their keys increase)."""
-    dtype = np.int16 if p_local < 2**15 else np.int32
-    if symmetric:
-        gen = itertools.combinations_with_replacement(range(p_local), n)
-    else:
-        gen = itertools.product(range(p_local), repeat=n)
-    return np.fromiter(itertools.chain.from_iterable(gen), dtype=dtype).reshape(-1, n)
-
-
-def _pair_counts(states: np.ndarray, n_ok: np.ndarray, symmetric: bool) -> np.ndarray:
-    """int64[S]: valid joint moves per state. A group of ``k`` robots sharing a local state with
-    ``c`` moves has ``C(c + k - 1, k)`` sorted slot tuples (``c^k`` unreduced)."""
-    c = n_ok[states].astype(np.int64)  # [S, n]
-    num = np.ones(len(states), np.int64)
-    den = np.ones(len(states), np.int64)
-    run = np.zeros(len(states), np.int64)
-    for i in range(states.shape[1]):
-        if symmetric and i > 0:
-            run = np.where(states[:, i] == states[:, i - 1], run + 1, 1)
-        else:
-            run = np.ones(len(states), np.int64)
-        num *= c[:, i] + run - 1
-        den *= run
-    return num // den
-
-
-def _valid_moves(space: ExactSpace, states: np.ndarray, slots: np.ndarray, symmetric: bool):
-    """bool[B, A]: which joint slot tuples are kept for each state (same order as counted)."""
-    ok = np.ones((len(states), len(slots)), bool)
-    for i in range(states.shape[1]):
-        ok &= space.move_ok[states[:, i][:, None], slots[None, :, i]]
-    if symmetric:
-        for i in range(states.shape[1] - 1):
-            same = states[:, i] == states[:, i + 1]
-            ok &= ~same[:, None] | (slots[None, :, i] <= slots[None, :, i + 1])
-    return ok
-
-
-@dataclasses.dataclass(frozen=True)
-class ValueTables:
-    """The optimum's value of every joint state at every horizon, for searches that need an
-    upper bound on what is left (``bicl.analysis.executable``). ``value(idx, h)`` is ``V_h`` of the joint
-    state with per-robot local indices ``idx`` (robot order free when ``symmetric``)."""
-
-    keys: np.ndarray  # int64[S]: sorted joint-state keys
-    radix: np.ndarray  # int64[n]
-    symmetric: bool
-    values: tuple[np.ndarray, ...]  # values[h] = V_h, h = 0 .. stationary; V_h = values[-1] after
-
-    def value(self, idx: np.ndarray, h: int) -> float:
-        """``V_h`` of the joint state ``idx`` (int[n] local indices)."""
-        return float(self.values_of(np.asarray(idx)[None], h)[0])
-
-    def values_of(self, idx: np.ndarray, h: int) -> np.ndarray:
-        """float64[B]: ``V_h`` of a batch of joint states ``idx`` (int[B, n])."""
-        idx = np.sort(idx, axis=1) if self.symmetric else np.asarray(idx)
-        sid = np.searchsorted(self.keys, idx.astype(np.int64) @ self.radix)
-        return self.values[min(h, len(self.values) - 1)][sid]
-
-
 def exact_optimum(
     env: Environment,
     *,
@@ -289,7 +167,7 @@ def _solve(
     max_evals: int = MAX_EVALS,
 ) -> tuple[OptimumResult, ValueTables | None]:
     t0 = time.perf_counter()
-    space = _space_for(env)
+    space = space_for(env)
     n, p_local, d = env.n_robots, len(space.values), space.move_cand.shape[1]
     s0 = env.reset(jax.random.PRNGKey(0))
     idx0 = np.asarray(space.local_index(s0))
@@ -313,11 +191,11 @@ def _solve(
             f"{n_states:,} joint states (limit max_states={max_states:,})"
         )
 
-    states = _enumerate_states(p_local, n, symmetric)
+    states = enumerate_states(p_local, n, symmetric)
     radix = p_local ** np.arange(n - 1, -1, -1, dtype=np.int64)
     keys = states.astype(np.int64) @ radix  # increasing: the enumeration is lexicographic
     done = np.asarray(jax.jit(jax.vmap(lambda i: env.done(space.make_state(i))))(states))
-    counts = np.where(done, 1, _pair_counts(states, space.move_ok.sum(axis=1), symmetric))
+    counts = np.where(done, 1, pair_counts(states, space.move_ok.sum(axis=1), symmetric))
     n_pairs = int(counts[~done].sum())
     if n_pairs > max_pairs:  # before evaluating anything
         raise TooLargeError(
@@ -336,7 +214,7 @@ def _solve(
         for lo in range(0, n_states, rows_per_chunk):
             st = states[lo : lo + rows_per_chunk].astype(np.int32)
             dn = done[lo : lo + len(st)]
-            ok = _valid_moves(space, st, slots, symmetric) & ~dn[:, None]
+            ok = valid_moves(space, st, slots, symmetric) & ~dn[:, None]
             if not np.array_equal(ok.sum(axis=1), np.where(dn, 0, counts[lo : lo + len(st)])):
                 raise AssertionError("closed-form pair counts disagree with the enumeration")
             b, a = np.nonzero(ok)  # row-major: by state, then slot order, as offsets expect
@@ -379,7 +257,7 @@ def _solve(
         for _, _, where, pidx, xs, a in chunks():
             for blo in range(0, len(where), _EVAL_BATCH):
                 sl = slice(blo, blo + _EVAL_BATCH)
-                out = _padded(k_batch, _EVAL_BATCH, pidx[sl], xs[sl])
+                out = padded(k_batch, _EVAL_BATCH, pidx[sl], xs[sl])
                 if not lazy:
                     kpair[where[sl]] = out
                     continue
@@ -424,7 +302,7 @@ def _solve(
             batch = 64 if len(sel) <= 64 else batch  # a few pairs (lazy): two shapes only
             for blo in range(0, len(sel), batch):
                 bs = sel[blo : blo + batch]
-                r, nidx = _padded(solvers[int(k)], batch, pidx[bs], xs[bs])
+                r, nidx = padded(solvers[int(k)], batch, pidx[bs], xs[bs])
                 reward[where[bs]] = r
                 nxt[where[bs]] = np.searchsorted(keys, nidx.astype(np.int64) @ radix)
             spent += len(sel) * int(k) ** n
@@ -457,7 +335,7 @@ def _solve(
         reward, nxt, offsets, counts, env.max_steps, keep_values,
         exact=exact if lazy else None, resolve=resolve,
     )  # fmt: skip
-    traj = _replay(env, space, s0, policy, slots, symmetric, keys, radix, offsets, nxt)
+    traj = replay(env, space, s0, policy, slots, symmetric, keys, radix, offsets, nxt)
     positions, moves, guards, rewards, terminated = traj
     team_return = math.fsum(float(r) for r in rewards)
     dp_value = float(v[int(np.searchsorted(keys, np.sort(idx0).astype(np.int64) @ radix))])
@@ -555,66 +433,6 @@ def _backward_induction(
     return policy, v, tuple(values)
 
 
-def _play(env, space, state, choose, n_steps):
-    """Play ``n_steps`` joint moves from ``state`` through ``bicl.step``, the guards solved
-    exactly at every step, until the team has arrived. ``choose(t, state)`` gives step ``t``'s
-    joint move and a check of its successor (or ``None``). Returns positions, moves, guards,
-    rewards (each step's own, as any rollout would get them) and whether the team arrived."""
-    n = env.n_robots
-    guard_fn = jax.jit(lambda s, x: solve_guards(env, s, x))
-    positions, moves, guards, rewards = [], [], [], []
-    terminated = bool(env.done(state))
-    for t in range(n_steps):
-        if terminated:
-            break
-        x, check = choose(t, state)
-        x = jnp.asarray(x)
-        y = guard_fn(state, x)
-        out = step(env, state, x, y)
-        if check is not None:
-            check(out.next_state)
-        positions.append(space.values[np.asarray(space.local_index(state))])
-        moves.append(np.asarray(x))
-        guards.append(np.asarray(y))
-        rewards.append(np.float32(out.reward))
-        state = out.next_state
-        terminated = bool(env.done(state))
-    positions.append(space.values[np.asarray(space.local_index(state))])
-    return (
-        np.stack(positions),
-        np.stack(moves) if moves else np.zeros((0, n), space.move_cand.dtype),
-        np.stack(guards).astype(np.int32) if guards else np.zeros((0, n), np.int32),
-        np.asarray(rewards, np.float32),
-        terminated,
-    )
-
-
-def _replay(env, space, s0, policy, slots, symmetric, keys, radix, offsets, nxt):
-    """Follow the optimal policy from ``s0`` (robot identities kept: the sorted state's move
-    ``k`` goes to the robot sorted ``k``-th), checking each successor against the DP table."""
-    n, horizon = env.n_robots, env.max_steps
-
-    def choose(t, state):
-        idx = np.asarray(space.local_index(state))
-        order = np.argsort(idx, kind="stable") if symmetric else np.arange(n)
-        sidx = idx[order]
-        sid = int(np.searchsorted(keys, sidx.astype(np.int64) @ radix))
-        k = int(policy[min(horizon - t, len(policy)) - 1][sid])
-        a = np.flatnonzero(_valid_moves(space, sidx[None], slots, symmetric)[0])[k]
-        x = np.empty(n, space.move_cand.dtype)
-        x[order] = space.move_cand[sidx, slots[a]]
-
-        def check(s_next):
-            nidx = np.asarray(space.local_index(s_next))
-            nkey = (np.sort(nidx) if symmetric else nidx).astype(np.int64) @ radix
-            if int(np.searchsorted(keys, nkey)) != int(nxt[offsets[sid] + k]):
-                raise AssertionError("DP successor disagrees with the environment")
-
-        return x, check
-
-    return _play(env, space, s0, choose, horizon)
-
-
 # --------------------------------------------------------------------------------------------
 # the value alone, for reference tables and optimality gaps
 
@@ -630,6 +448,11 @@ def _env_key(env: Environment) -> tuple:
     return (type(env), str(tree), *(np.asarray(v).tobytes() for v in leaves))
 
 
+# The shipped table's keys were computed when the built-in tasks lived in ``bicl.envs``; a digest
+# names a task class by that module still, so every key (and the optimum it finds) stays valid.
+_DIGEST_MODULES = {"bicl.tasks.route.env": "bicl.envs.route", "bicl.tasks.graph.env": "bicl.envs.graph"}
+
+
 def params_digest(env: Environment) -> str:
     """SHA-256 of the environment's type, structure and parameter bytes: the table's key, so an
     instance changed by any override never picks up another instance's optimum. Parameters that
@@ -638,7 +461,8 @@ def params_digest(env: Environment) -> str:
     import hashlib
 
     kind, tree, *leaves = _env_key(env.dynamics_only())
-    h = hashlib.sha256(f"{kind.__module__}.{kind.__qualname__}|{tree}".encode())
+    module = _DIGEST_MODULES.get(kind.__module__, kind.__module__)
+    h = hashlib.sha256(f"{module}.{kind.__qualname__}|{tree}".encode())
     for leaf in leaves:
         h.update(len(leaf).to_bytes(8, "little"))
         h.update(leaf)
@@ -693,10 +517,10 @@ def shipped_optimum(env: Environment) -> OptimumResult | None:
     entry = optima_table().get(params_digest(env))
     if entry is None or "plan" not in entry:
         return None
-    plan, space = entry["plan"], _space_for(env)
+    plan, space = entry["plan"], space_for(env)
     moves = np.asarray(plan["moves"], space.move_cand.dtype).reshape(-1, env.n_robots)
     s0 = env.reset(jax.random.PRNGKey(0))
-    traj = _play(env, space, s0, lambda t, _: (moves[t], None), len(moves))
+    traj = play(env, space, s0, lambda t, _: (moves[t], None), len(moves))
     positions, moves, guards, rewards, terminated = traj
     team_return = math.fsum(float(r) for r in rewards)
     if abs(team_return - float(entry["team_return"])) > 1e-4 * max(1.0, abs(team_return)):
@@ -746,3 +570,27 @@ def optimality_gap(optimum: float | None, achieved: float) -> float | None:
     if optimum == 0:
         return 0.0 if achieved == 0 else math.inf
     return (optimum - achieved) / abs(optimum)
+
+
+def as_rollout(env: Environment, result: OptimumResult) -> Rollout:
+    """The optimal trajectory as a ``Rollout`` (states rebuilt by replaying the moves)."""
+    s = env.reset(jax.random.PRNGKey(0))
+    states = []
+    for x in result.moves:
+        states.append(s)
+        s = env.transition(s, jnp.asarray(x))
+    steps = result.steps
+    if steps == 0:  # an episode over at reset: one state, nothing played
+        states = [s]
+    stacked = jax.tree.map(lambda *a: jnp.stack(a), *states)
+    n = env.n_robots
+    return Rollout(
+        ret=jnp.asarray(result.team_return, jnp.float32),
+        length=jnp.asarray(steps, jnp.int32),
+        states=stacked,
+        x=jnp.asarray(result.moves if steps else np.zeros((1, n), result.moves.dtype)),
+        y=jnp.asarray(result.guards if steps else np.zeros((1, n), np.int32)),
+        reward=jnp.asarray(result.rewards if steps else np.zeros(1, np.float32)),
+        active=jnp.ones((max(steps, 1),), bool).at[0].set(steps > 0),
+        arrived=jnp.asarray(result.terminated),
+    )

@@ -26,11 +26,11 @@ import jax
 import jax.numpy as jnp
 import optax
 
-import bicl
 from bicl.algos.base import Algorithm, HParams, TrainConfig, get_algorithm
 from bicl.tasks.protocol import Environment
 from bicl.tasks.registry import canonical_name, expand, is_pattern, make
 from bicl.errors import BiclError
+from bicl.version import __version__
 from bicl.experiments.rundir import RUN_FORMAT, to_jsonable
 from bicl.rl.trainer import stack_envs, stack_hparams
 
@@ -461,7 +461,7 @@ def resolve(
 
 def _versions() -> dict:
     return {
-        "bicl": bicl.__version__,
+        "bicl": __version__,
         "jax": jax.__version__,
         "flax": flax.__version__,
         "optax": optax.__version__,

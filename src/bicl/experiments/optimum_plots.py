@@ -15,31 +15,7 @@ import numpy as np
 
 from bicl.tasks.protocol import Environment
 from bicl.rl.evaluation import Rollout
-from bicl.analysis.optimum import OptimumResult
-
-
-def as_rollout(env: Environment, result: OptimumResult) -> Rollout:
-    """The optimal trajectory as a ``Rollout`` (states rebuilt by replaying the moves)."""
-    s = env.reset(jax.random.PRNGKey(0))
-    states = []
-    for x in result.moves:
-        states.append(s)
-        s = env.transition(s, jnp.asarray(x))
-    steps = result.steps
-    if steps == 0:  # an episode over at reset: one state, nothing played
-        states = [s]
-    stacked = jax.tree.map(lambda *a: jnp.stack(a), *states)
-    n = env.n_robots
-    return Rollout(
-        ret=jnp.asarray(result.team_return, jnp.float32),
-        length=jnp.asarray(steps, jnp.int32),
-        states=stacked,
-        x=jnp.asarray(result.moves if steps else np.zeros((1, n), result.moves.dtype)),
-        y=jnp.asarray(result.guards if steps else np.zeros((1, n), np.int32)),
-        reward=jnp.asarray(result.rewards if steps else np.zeros(1, np.float32)),
-        active=jnp.ones((max(steps, 1),), bool).at[0].set(steps > 0),
-        arrived=jnp.asarray(result.terminated),
-    )
+from bicl.analysis.optimum import OptimumResult, as_rollout
 
 
 def plot_optimum(

@@ -1,0 +1,3 @@
+"""The package version (what run directories record)."""
+
+__version__ = "0.1.0"
