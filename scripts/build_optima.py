@@ -3,13 +3,15 @@
     python scripts/build_optima.py route/N3_M3 graph/dense_3_10/0 ...
     python scripts/build_optima.py --config dense_3_10        # its 15 frozen graphs
 
-Each entry is keyed by ``bicl.analysis.optimum.params_digest`` and written as soon as it is solved, so
+Each entry is keyed by ``bicl.analysis.optimum.params_digest`` and written as soon as it is solved,
+so
 an interrupted build keeps what it finished, and builds may run side by side (each merges its
 entries into the file under a lock). Instances that are too large are reported and
 skipped. Limits: ``--max-pairs`` / ``--max-evals`` (defaults: the library's). An instance
 beyond the library's default limits also keeps its optimal plan (its moves and the solve's
 sizes), so ``bicl compare`` and ``bicl optimum`` can show it without solving again
-(``bicl.analysis.optimum.shipped_optimum``). ``--replace`` solves entries already in the table again.
+(``bicl.analysis.optimum.shipped_optimum``). ``--replace`` solves entries already in the table
+again.
 
     python scripts/build_optima.py --rekey
 
@@ -29,8 +31,15 @@ import time
 from pathlib import Path
 
 import bicl
+from bicl.analysis.optimum import (
+    MAX_EVALS,
+    MAX_PAIRS,
+    MAX_STATES,
+    exact_optimum,
+    params_digest,
+    plan_entry,
+)
 from bicl.errors import TooLargeError
-from bicl.analysis.optimum import MAX_EVALS, MAX_PAIRS, MAX_STATES, exact_optimum, params_digest, plan_entry
 
 TABLE = Path(__file__).resolve().parents[1] / "src" / "bicl" / "data" / "optima.json"
 

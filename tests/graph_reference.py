@@ -128,7 +128,8 @@ class RefGraph:
 
 
 def greedy_guards(ref: RefGraph, nodes, xs) -> list[int]:
-    """Sequential greedy guards (``bicl.analysis.reference``'s definition): robot i, in index order, takes
+    """Sequential greedy guards (``bicl.analysis.reference``'s definition): robot i, in index
+    order, takes
     the feasible guard that maximises U given robots 0..i-1's choices (later ones at none);
     ties go to the lowest guard index."""
     ys = [0] * ref.n

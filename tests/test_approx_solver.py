@@ -10,10 +10,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import bicl
-from bicl.solvers.alignment import alignment_penalty
 from bicl.bench.solver import sample_states
-from bicl.tasks.route.env import RouteState, make_route
+from bicl.solvers.alignment import alignment_penalty
 from bicl.solvers.lower_level import AUTO_MAX_COMBOS, exact_combinations, solve_guards
+from bicl.tasks.route.env import RouteState, make_route
 
 SETTINGS = settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 

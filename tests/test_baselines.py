@@ -18,16 +18,16 @@ from bicl.algos.base import ALGORITHMS, HParams, TrainConfig, get_algorithm
 from bicl.algos.maddpg import MADDPGConfig
 from bicl.algos.mappo import MAPPOConfig
 from bicl.algos.qmix import QMIXBaselineConfig
-from bicl.tasks.graph import GraphState
-from bicl.tasks.protocol import ContinuousMoves
-from bicl.tasks.route.env import RouteState
 from bicl.errors import BiclError
-from bicl.rl.evaluation import rollout
 from bicl.learners.codecs import ProductCodec
 from bicl.learners.ddpg import DDPGConfig
 from bicl.learners.ppo import PPOConfig, gae
 from bicl.learners.qmix import QMIXConfig, QMIXRecord
+from bicl.rl.evaluation import rollout
 from bicl.rl.trainer import init_runs, make_chunk, stack_hparams
+from bicl.tasks.graph import GraphState
+from bicl.tasks.protocol import ContinuousMoves
+from bicl.tasks.route.env import RouteState
 
 SMALL = (32, 32)
 

@@ -10,19 +10,19 @@ import numpy as np
 import pytest
 
 import bicl
-from bicl.tasks.route.reference import (
-    NumpyRouteEnv,
+from bicl.analysis.throughput import (
     _random_actions,
     _random_inputs,
     bench_env,
     make_reference,
 )
-from bicl.tasks.graph.reference import NumpyGraphEnv
 from bicl.bench.solver import bench_solver, enumerate_guards, sample_states
 from bicl.cli import main
-from bicl.tasks.protocol import step
 from bicl.errors import BiclError
 from bicl.solvers.lower_level import solve_guards
+from bicl.tasks.graph.reference import NumpyGraphEnv
+from bicl.tasks.protocol import step
+from bicl.tasks.route.reference import NumpyRouteEnv
 
 
 @pytest.mark.parametrize(

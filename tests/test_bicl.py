@@ -15,11 +15,11 @@ from hypothesis import strategies as st
 import bicl
 from bicl.algos.base import HParams, TrainConfig
 from bicl.algos.bicl import BiCL, BiCLConfig
-from bicl.tasks.route.env import RouteState
 from bicl.errors import InvalidParamError
 from bicl.learners.imitation import Imitation, ImitationConfig
 from bicl.rl.networks import QMixer
 from bicl.rl.trainer import init_runs, make_chunk, stack_hparams
+from bicl.tasks.route.env import RouteState
 
 
 def _random_route_states(env, key, count):

@@ -14,7 +14,6 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from bicl.cli import main
 from bicl.analysis.compare import (
     compare_rewards,
     describe_robot,
@@ -22,6 +21,7 @@ from bicl.analysis.compare import (
     format_value,
     robot_leaves,
 )
+from bicl.cli import main
 from bicl.tasks.protocol import step
 from bicl.tasks.registry import make
 from bicl.tasks.route.env import RouteEnv, RouteState

@@ -14,9 +14,9 @@ from hypothesis import strategies as st
 from jax.flatten_util import ravel_pytree
 
 import bicl
-from bicl.tasks.route.env import RouteState
 from bicl.learners.ddpg import DDPG, DDPGConfig, VelocityCodec, hold_plan
 from bicl.rl.transition import Transition
+from bicl.tasks.route.env import RouteState
 
 
 def _learner(**cfg):

@@ -17,8 +17,8 @@ import pytest
 import bicl
 from bicl.algos.base import HParams, TrainConfig
 from bicl.algos.bicl import BiCL
-from bicl.tasks.route.env import RouteState
 from bicl.rl.trainer import RunState, evaluate_run
+from bicl.tasks.route.env import RouteState
 
 ENV = "route/N5_M4s"  # alias of route/N5_M4*
 RADIUS = {"sensing_radius": 3.0}  # replaces the preset's ring network

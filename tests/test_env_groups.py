@@ -14,8 +14,8 @@ import bicl
 from bicl.algos.base import HParams, TrainConfig
 from bicl.algos.bicl import BiCL
 from bicl.errors import BiclError
-from bicl.solvers.lower_level import solve_guards
 from bicl.rl.trainer import init_runs, make_chunk, stack_envs, stack_hparams
+from bicl.solvers.lower_level import solve_guards
 
 SMALL = TrainConfig(
     episodes=8,
@@ -182,8 +182,8 @@ def test_group_training_resumes_bit_identically_and_reports_each_member(group_ru
 def test_group_eval_uses_each_runs_graph(group_runs):
     """``bicl eval`` of a group run evaluates every run on its own graph: each run's T-Reward
     equals that run's checkpoint evaluated directly on its graph with the same key."""
-    from bicl.rl.evaluation import evaluate
     from bicl.experiments import runner
+    from bicl.rl.evaluation import evaluate
 
     out = group_runs[2].out
     ev = runner.evaluate_run_dir(out, episodes=3, seed=5)
@@ -247,9 +247,9 @@ def test_group_names_and_registered_names_with_pattern_characters():
     """A registered name that contains a pattern character (``route/N5_M4*``) is that one
     environment, never a pattern; patterns and comma lists expand in registry order without
     repeats; a part that matches nothing is an error."""
-    from bicl.tasks.registry import expand, is_pattern
     from bicl.errors import UnknownEnvError
     from bicl.experiments.config import resolve
+    from bicl.tasks.registry import expand, is_pattern
 
     assert not is_pattern("route/N5_M4*") and expand("route/N5_M4*") == ["route/N5_M4*"]
     assert resolve("route/N5_M4*", episodes=200).member_names == ()

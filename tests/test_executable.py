@@ -15,13 +15,13 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import bicl
-from bicl.cli import main
 from bicl.analysis.compare import executability
-from bicl.tasks.graph import make_graph
-from bicl.errors import InvalidParamError
 from bicl.analysis.executable import best_executable
-from bicl.rl.features import guard_inputs
 from bicl.analysis.optimum import exact_optimum
+from bicl.cli import main
+from bicl.errors import InvalidParamError
+from bicl.rl.features import guard_inputs
+from bicl.tasks.graph import make_graph
 
 # 4 nodes, start 0, goal 3: a short risky edge 1-3 that node 2 can guard, a detour 0-2-3 that
 # node 1 can guard; one guardable edge per node, so a guard is "that edge or none"

@@ -18,7 +18,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import bicl
-from bicl.tasks.graph import gen as graph_gen
+from bicl.errors import InvalidParamError, UnknownEnvError
 from bicl.tasks.graph import (
     CONFIGS,
     DENSITIES,
@@ -32,8 +32,8 @@ from bicl.tasks.graph import (
     make_graph,
     save_graph,
 )
+from bicl.tasks.graph import gen as graph_gen
 from bicl.tasks.protocol import shaping, step
-from bicl.errors import InvalidParamError, UnknownEnvError
 
 SETTINGS = settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 # a few graphs of every density and size (frozen graphs of one configuration share shapes, so

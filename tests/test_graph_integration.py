@@ -16,9 +16,9 @@ from pettingzoo.test import parallel_api_test
 
 import bicl
 from bicl.adapters.pettingzoo import parallel_env
+from bicl.analysis.reference import naive_team_return, random_team_return, reference
 from bicl.cli import main
 from bicl.tasks.graph import frozen_text, make_graph
-from bicl.analysis.reference import naive_team_return, random_team_return, reference
 
 GRAPHS = ["sparse_3_5/4", "sparse_5_15/2", "dense_3_10/1", "dense_5_15/0"]
 

@@ -13,9 +13,9 @@ from hypothesis import strategies as st
 from route_reference import ref_utility
 
 import bicl
-from bicl.tasks.route.env import RouteState, make_route
 from bicl.errors import BiclError, TooLargeError
 from bicl.solvers.lower_level import exact_combinations, solve_guards
+from bicl.tasks.route.env import RouteState, make_route
 
 SETTINGS = settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 

@@ -13,13 +13,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import bicl
-from bicl.cli import main
-from bicl.tasks.observation import ring_network
-from bicl.tasks.route.env import RouteState, make_route
-from bicl.errors import InvalidParamError
 from bicl.analysis.observability import imitation_bound
 from bicl.analysis.optimum import known_optimum, params_digest
+from bicl.cli import main
+from bicl.errors import InvalidParamError
 from bicl.solvers.lower_level import solve_guards
+from bicl.tasks.observation import ring_network
+from bicl.tasks.route.env import RouteState, make_route
 
 
 @settings(max_examples=60, deadline=None)

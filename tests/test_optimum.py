@@ -14,9 +14,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import bicl
+from bicl.analysis.optimum import count_states, exact_optimum, is_symmetric
 from bicl.tasks.graph import RelevantGuardsGraph, make_graph
 from bicl.tasks.route.env import DominantGuardsRoute, RouteEnv, make_route
-from bicl.analysis.optimum import count_states, exact_optimum, is_symmetric
 
 # ----------------------------------------------------------------------------------------------
 # independent reference: memoised exhaustive search over *ordered* joint states, every move of
@@ -616,8 +616,8 @@ def test_bounded_dp_in_small_blocks_equals_one_block(monkeypatch):
 def test_task_without_exact_space_has_no_optimum():
     from pathlib import Path
 
-    from bicl.errors import InvalidParamError
     from bicl.analysis.optimum import optimum_return
+    from bicl.errors import InvalidParamError
 
     example = Path(__file__).resolve().parents[1] / "examples" / "shield_corridor.py"
     env = bicl.make(f"{example}:make_corridor")

@@ -17,6 +17,7 @@ from hypothesis import strategies as st
 
 import bicl
 from bicl.cli import main
+from bicl.errors import InvalidParamError
 from bicl.tasks.graph import (
     GRAPH_DEFAULTS,
     GRAPH_REQUIRED,
@@ -26,7 +27,6 @@ from bicl.tasks.graph import (
 )
 from bicl.tasks.params import INF_WORDS, INT32_MAX, bool_matrix, int_table, integer, matrix, number
 from bicl.tasks.route.env import ROUTE_DEFAULTS
-from bicl.errors import InvalidParamError
 
 ROUTE = "route/N3_M3"
 GRAPH = "graph/dense_3_5/0"

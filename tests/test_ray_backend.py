@@ -18,10 +18,10 @@ ray = pytest.importorskip("ray")
 
 from bicl.bench.scale import bench_target, cell_fingerprint, kill_one_worker  # noqa: E402
 from bicl.cli import main  # noqa: E402
-from bicl.reproduce.experiments import Settings  # noqa: E402
-from bicl.reproduce.run import run_grid  # noqa: E402
 from bicl.experiments.scale.blocks import install_run_dir, pack_dir, unpack  # noqa: E402
 from bicl.experiments.scale.ray_backend import RayBackend, worker_env  # noqa: E402
+from bicl.reproduce.experiments import Settings  # noqa: E402
+from bicl.reproduce.run import run_grid  # noqa: E402
 
 SETTINGS = Settings(
     quick=True,

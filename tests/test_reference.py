@@ -10,8 +10,6 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import bicl
-from bicl.tasks.protocol import step
-from bicl.tasks.route.env import RouteState, make_route
 from bicl.analysis.reference import (
     greedy_guards,
     naive_team_return,
@@ -20,6 +18,8 @@ from bicl.analysis.reference import (
     random_moves,
     reference,
 )
+from bicl.tasks.protocol import step
+from bicl.tasks.route.env import RouteState, make_route
 
 N3 = bicl.make("route/N3_M3")
 _greedy = jax.jit(greedy_guards)

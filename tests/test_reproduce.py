@@ -20,7 +20,7 @@ import jax
 import numpy as np
 import pytest
 
-from bicl.solvers.alignment import penalty_schedule
+from bicl.analysis.stats import bootstrap_ci
 from bicl.cli import main
 from bicl.errors import BiclError
 from bicl.reproduce import Settings, reproduce, targets
@@ -30,7 +30,7 @@ from bicl.reproduce.extras import extras_key
 from bicl.reproduce.report import build_report
 from bicl.reproduce.targets import TARGETS, order
 from bicl.reproduce.targets.table1 import claims_reduced_sensing, claims_table1
-from bicl.analysis.stats import bootstrap_ci
+from bicl.solvers.alignment import penalty_schedule
 
 SETTINGS = Settings(
     quick=True,

@@ -13,9 +13,9 @@ from hypothesis import strategies as st
 from route_reference import ref_utility  # tests/ is on sys.path
 
 import bicl
+from bicl.errors import BiclError, InvalidParamError, UnknownEnvError
 from bicl.tasks.protocol import episode_over, step
 from bicl.tasks.route.env import ROUTE_PRESETS, RouteState, make_route
-from bicl.errors import BiclError, InvalidParamError, UnknownEnvError
 
 SETTINGS = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 

@@ -17,11 +17,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from bicl.solvers.alignment import penalty_schedule
 from bicl.errors import BiclError
 from bicl.experiments import runner
 from bicl.experiments.report import params_sha256
 from bicl.experiments.rundir import read_metrics_jsonl
+from bicl.solvers.alignment import penalty_schedule
 
 ENV = "route/N3_M3"
 OVERRIDES = {"max_steps": 15}
@@ -437,8 +437,8 @@ def test_run_written_before_the_hold_late_and_stop_defaults_keeps_them_off(full)
     """Bi-CL's defaults hold a stuck team's exploration, add late updates, stop exactly inside
     an opening band and reach the top speed before tanh saturates; a config.json without
     those keys ran with them off, and reads back so, whatever the defaults say."""
-    from bicl.learners.ddpg import DDPGConfig
     from bicl.experiments.config import plan_from_config
+    from bicl.learners.ddpg import DDPGConfig
 
     keys = ("hold_prob", "hold_team", "hold_steps", "hold_when_stuck",
             "late_updates_per_step", "late_from_episode",
@@ -587,7 +587,9 @@ def _random_rollout(env):
 
 def test_execution_plots(tmp_path):
     import bicl
-    from bicl.experiments.plots import plot_graph_execution, plot_route_trajectory, plot_training_curves
+    from bicl.experiments.plots import plot_training_curves
+    from bicl.tasks.graph.draw import plot_graph_execution
+    from bicl.tasks.route.draw import plot_route_trajectory
 
     route = bicl.make(ENV, max_steps=20)
     png = plot_route_trajectory(route, _random_rollout(route), tmp_path / "route.png")

@@ -10,10 +10,10 @@ import pathlib
 import pytest
 
 from bicl.cli import main
-from bicl.tasks.registry import make
 from bicl.errors import UnknownEnvError
 from bicl.experiments import runner
 from bicl.experiments.rundir import RUN_FORMAT
+from bicl.tasks.registry import make
 
 EXAMPLE = pathlib.Path(__file__).resolve().parents[1] / "examples" / "shield_corridor.py"
 SPEC = f"{EXAMPLE}:make_corridor"

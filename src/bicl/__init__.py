@@ -1,7 +1,10 @@
 """bicl: Bi-level Coordination Learning for multi-robot teams, in pure JAX."""
 
 from bicl import _xla  # noqa: F401  (first: sets XLA flags before JAX starts)
+from bicl.analysis.optimum import OptimumResult, exact_optimum
+from bicl.errors import BiclError, InvalidParamError, TooLargeError, UnknownEnvError
 from bicl.solvers.alignment import alignment_penalty, penalty_schedule
+from bicl.solvers.lower_level import solve_guards
 from bicl.tasks.protocol import (
     ContinuousMoves,
     DiscreteMoves,
@@ -11,11 +14,7 @@ from bicl.tasks.protocol import (
     step,
 )
 from bicl.tasks.registry import list_envs, make
-from bicl.errors import BiclError, InvalidParamError, TooLargeError, UnknownEnvError
-from bicl.analysis.optimum import OptimumResult, exact_optimum
-from bicl.solvers.lower_level import solve_guards
 from bicl.version import __version__ as __version__
-
 
 __all__ = [
     "BiclError",

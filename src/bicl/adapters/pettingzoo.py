@@ -37,6 +37,7 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from bicl.tasks.protocol import ContinuousMoves, Environment, step
+from bicl.tasks.registry import make
 
 
 @jax.jit
@@ -195,6 +196,5 @@ class BiclParallelEnv(ParallelEnv):
 
 def parallel_env(name: str, **overrides: Any) -> BiclParallelEnv:
     """A PettingZoo ``ParallelEnv`` over ``bicl.make(name, **overrides)``."""
-    from bicl.tasks.registry import make
 
     return BiclParallelEnv(make(name, **overrides), name=name)

@@ -15,8 +15,8 @@ import jax.numpy as jnp
 from flax import struct
 
 from bicl.algos.base import Algorithm, HParams
-from bicl.rl.replay import replay_for
 from bicl.rl.offpolicy import LoopConfig, OffPolicyLoop
+from bicl.rl.replay import replay_for
 from bicl.rl.transition import Transition, template
 
 

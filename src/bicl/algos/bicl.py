@@ -20,15 +20,15 @@ import jax.numpy as jnp
 from flax import struct
 
 from bicl.algos.base import Algorithm, HParams, TrainConfig
-from bicl.solvers.alignment import penalty_schedule
-from bicl.tasks.protocol import ContinuousMoves, Environment
 from bicl.learners.ddpg import DDPG, DDPGConfig, VelocityCodec
 from bicl.learners.imitation import Imitation, ImitationConfig
 from bicl.learners.qmix import QMIX, MoveCodec, QMIXConfig
-from bicl.rl.replay import replay_for
-from bicl.solvers.lower_level import solve_guards
 from bicl.rl.offpolicy import LoopConfig, OffPolicyLoop
+from bicl.rl.replay import replay_for
 from bicl.rl.transition import Transition, template
+from bicl.solvers.alignment import penalty_schedule
+from bicl.solvers.lower_level import solve_guards
+from bicl.tasks.protocol import ContinuousMoves, Environment
 
 
 @struct.dataclass

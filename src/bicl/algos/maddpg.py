@@ -10,10 +10,10 @@ from __future__ import annotations
 from flax import struct
 
 from bicl.algos.baseline import OffPolicyBaseline
-from bicl.tasks.protocol import ContinuousMoves
 from bicl.errors import BiclError
 from bicl.learners.codecs import GumbelGuardCodec
 from bicl.learners.ddpg import DDPG, DDPGConfig
+from bicl.tasks.protocol import ContinuousMoves
 
 
 @struct.dataclass

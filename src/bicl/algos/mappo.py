@@ -18,10 +18,10 @@ import jax.numpy as jnp
 from flax import struct
 
 from bicl.algos.base import Algorithm, HParams, TrainConfig
-from bicl.tasks.protocol import ContinuousMoves, Environment
 from bicl.learners.codecs import CategoricalPolicy, GaussianGuardPolicy, ProductCodec
 from bicl.learners.ppo import PPO, PPOConfig
 from bicl.rl.onpolicy import OnPolicyLoop
+from bicl.tasks.protocol import ContinuousMoves, Environment
 
 
 @struct.dataclass

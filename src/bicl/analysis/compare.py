@@ -24,6 +24,7 @@ from typing import Any
 import jax
 import numpy as np
 
+from bicl.rl.features import guard_inputs
 from bicl.tasks.protocol import Environment
 
 #: per-step reward differences at or below this are float32 rounding, not a loss
@@ -264,8 +265,6 @@ def observations(env: Environment, rollout: Any) -> tuple[np.ndarray, np.ndarray
     Bi-CL's imitation policy chooses a guard from there (the observation plus the robot's own
     and its neighbours' moves, ``learners.features.guard_inputs``): ``[T, n, d]`` each."""
     import jax.numpy as jnp
-
-    from bicl.rl.features import guard_inputs
 
     def one(s, x):
         return env.observe(s), guard_inputs(env, s, x)

@@ -2,7 +2,8 @@
 
 The start state and the dynamics are deterministic, so a team of memoryless policies (robot
 ``i`` moves by ``pi^i(o^i)`` and guards by ``eta^i(o^i, x^i, x^{N_i})``) plays exactly one plan.
-A plan is playable by *some* such team iff it is **executable** (``bicl.analysis.compare.executability``):
+A plan is playable by *some* such team iff it is **executable**
+(``bicl.analysis.compare.executability``):
 whenever robot ``i`` sees the same observation twice, the plan gives it the same move, and the
 same guard whenever its guard input repeats. The best executable plan is therefore the best any
 decentralised policy of these inputs can score, and ``optimum - best_executable`` is the part of
@@ -21,7 +22,8 @@ best executable plan over that lattice):
   a policy's committed guard stays compatible with steps where it has no effect;
 * a robot that has arrived has no move to commit (every move leaves it where it is);
 * the bound of a child is its return so far plus the unconstrained optimum's ``V_h`` of its
-  state (``bicl.analysis.optimum.optimum_with_values``), which no executable plan can beat; children are
+  state (``bicl.analysis.optimum.optimum_with_values``), which no executable plan can beat;
+  children are
   searched best bound first, and a child whose bound does not exceed the best plan found is cut.
 
 The search is exact when it finishes. With ``max_nodes`` reached (and a first plan found) it
@@ -42,10 +44,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from bicl.tasks.protocol import Environment, step
+from bicl.analysis.optimum import optimum_with_values
 from bicl.errors import InvalidParamError
 from bicl.rl.features import guard_inputs
-from bicl.analysis.optimum import optimum_with_values
+from bicl.tasks.protocol import Environment, step
 
 __all__ = ["ExecutableResult", "best_executable"]
 
@@ -135,7 +137,8 @@ def best_executable(
     Raises ``InvalidParamError`` for a task without an exact space or a random start, and
     ``TooLargeError`` when the unconstrained optimum is beyond ``limits`` (``max_states``,
     ``max_pairs``, ``max_evals`` of :func:`bicl.analysis.optimum.exact_optimum`). ``solved``: the
-    ``(OptimumResult, ValueTables)`` of :func:`bicl.analysis.optimum.optimum_with_values` for ``env``,
+    ``(OptimumResult, ValueTables)`` of :func:`bicl.analysis.optimum.optimum_with_values` for
+    ``env``,
     when the caller has them already.
     """
     if max_nodes < 1:

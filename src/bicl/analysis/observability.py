@@ -31,11 +31,11 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from bicl.tasks.protocol import Environment, ExactSpace
-from bicl.rl.evaluation import rollout
-from bicl.learners.imitation import Imitation, ImitationConfig
-from bicl.solvers.lower_level import solve_guards
 from bicl.analysis.optimum import as_rollout
+from bicl.learners.imitation import Imitation, ImitationConfig
+from bicl.rl.evaluation import rollout
+from bicl.solvers.lower_level import solve_guards
+from bicl.tasks.protocol import Environment, ExactSpace
 
 __all__ = ["ImitationBound", "imitation_bound", "observed_teammates"]
 

@@ -50,10 +50,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from bicl.tasks.protocol import Environment
-from bicl.errors import InvalidParamError, TooLargeError
-from bicl.rl.evaluation import Rollout
-from bicl.solvers.lower_level import solve_guards
 from bicl.analysis.optimum_space import (
     ValueTables,
     count_states,
@@ -66,6 +62,10 @@ from bicl.analysis.optimum_space import (
     space_for,
     valid_moves,
 )
+from bicl.errors import InvalidParamError, TooLargeError
+from bicl.rl.evaluation import Rollout
+from bicl.solvers.lower_level import solve_guards
+from bicl.tasks.protocol import Environment
 
 #: default limits, sized so the largest instance allowed runs in a few minutes on two CPU cores
 MAX_STATES = 2_000_000
@@ -450,7 +450,10 @@ def _env_key(env: Environment) -> tuple:
 
 # The shipped table's keys were computed when the built-in tasks lived in ``bicl.envs``; a digest
 # names a task class by that module still, so every key (and the optimum it finds) stays valid.
-_DIGEST_MODULES = {"bicl.tasks.route.env": "bicl.envs.route", "bicl.tasks.graph.env": "bicl.envs.graph"}
+_DIGEST_MODULES = {
+    "bicl.tasks.route.env": "bicl.envs.route",
+    "bicl.tasks.graph.env": "bicl.envs.graph",
+}
 
 
 def params_digest(env: Environment) -> str:

@@ -132,7 +132,8 @@ def valid_moves(space: ExactSpace, states: np.ndarray, slots: np.ndarray, symmet
 @dataclasses.dataclass(frozen=True)
 class ValueTables:
     """The optimum's value of every joint state at every horizon, for searches that need an
-    upper bound on what is left (``bicl.analysis.executable``). ``value(idx, h)`` is ``V_h`` of the joint
+    upper bound on what is left (``bicl.analysis.executable``). ``value(idx, h)`` is ``V_h`` of the
+    joint
     state with per-robot local indices ``idx`` (robot order free when ``symmetric``)."""
 
     keys: np.ndarray  # int64[S]: sorted joint-state keys
@@ -149,8 +150,6 @@ class ValueTables:
         idx = np.sort(idx, axis=1) if self.symmetric else np.asarray(idx)
         sid = np.searchsorted(self.keys, idx.astype(np.int64) @ self.radix)
         return self.values[min(h, len(self.values) - 1)][sid]
-
-
 
 
 def play(env, space, state, choose, n_steps):

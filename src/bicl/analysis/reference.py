@@ -27,8 +27,9 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from bicl.tasks.protocol import ContinuousMoves, Environment
+from bicl.analysis.optimum import optimum_return
 from bicl.rl.evaluation import Policy, rollout
+from bicl.tasks.protocol import ContinuousMoves, Environment
 
 
 def greedy_guards(env: Environment, state: Any, x: jax.Array) -> jax.Array:
@@ -132,7 +133,6 @@ def reference(
     the exact centralised optimum (:func:`bicl.analysis.optimum.optimum_return`; ``None`` when the
     instance is too large or has a random start; skipped, ``None``, with ``optimum=False``).
     """
-    from bicl.analysis.optimum import optimum_return
 
     k_naive, k_random = jax.random.split(key)
     naive, option = None, None

@@ -12,8 +12,8 @@ import time
 
 from bicl.algos.base import HParams
 from bicl.bench.train import timed_training
-from bicl.tasks.registry import make
 from bicl.rl.trainer import stack_envs
+from bicl.tasks.registry import make
 
 
 def bench_group(

@@ -21,6 +21,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from bicl.reproduce.experiments import Settings, route_cell
+from bicl.reproduce.run import run_grid
 from bicl.reproduce.targets.base import Target
 
 #: wall-clock entries of a summary / metrics row (everything else must match bit for bit)
@@ -126,8 +127,7 @@ def bench_scale(
     """Run the grid in process and on a local ``cpus``-CPU Ray cluster; see the module
     docstring. ``cpus_per_block``: each task's CPUs (default: the backend's, one per device).
     ``keep``: a folder to leave both grids in (default: a temporary one)."""
-    from bicl.reproduce.run import run_grid
-    from bicl.experiments.scale.ray_backend import RayBackend
+    from bicl.experiments.scale.ray_backend import RayBackend  # lazy: ray is optional
 
     target = bench_target(presets, algos)
     settings = Settings(

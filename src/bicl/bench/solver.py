@@ -16,10 +16,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from bicl.tasks.protocol import Environment, step
-from bicl.errors import BiclError, TooLargeError
 from bicl.analysis.reference import random_moves
+from bicl.errors import BiclError, TooLargeError
 from bicl.solvers.lower_level import solve_guards
+from bicl.tasks.protocol import Environment, step
 
 #: largest ``Y^n`` the plain-enumeration reference is run on
 MAX_ENUMERATION = 1 << 16

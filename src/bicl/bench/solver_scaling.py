@@ -22,7 +22,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from bicl.bench.solver import sample_states
-from bicl.tasks.registry import make
 from bicl.errors import BiclError
 from bicl.solvers.lower_level import (
     AUTO_MAX_COMBOS,
@@ -30,6 +29,7 @@ from bicl.solvers.lower_level import (
     exact_combinations,
     solve_guards,
 )
+from bicl.tasks.registry import make
 
 TEAM_SIZES = (5, 10, 20, 32, 64)
 

@@ -15,9 +15,9 @@ import jax.numpy as jnp
 
 from bicl.algos.base import HParams, TrainConfig
 from bicl.algos.bicl import BiCL
-from bicl.tasks.protocol import Environment
 from bicl.rl.offpolicy import OffPolicyLoop
 from bicl.rl.trainer import init_runs, make_chunk, stack_hparams
+from bicl.tasks.protocol import Environment
 
 
 def bench_train(

@@ -13,7 +13,15 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from bicl.commands.common import add_set_argument, make_env_from_args
+from bicl.analysis.throughput import bench_env
+from bicl.bench.group import bench_group
+from bicl.bench.scale import bench_scale
+from bicl.bench.solver import bench_solver
+from bicl.bench.solver_scaling import solver_scaling
+from bicl.bench.sweep import bench_sweep
+from bicl.bench.train import bench_train
+from bicl.commands.common import add_set_argument, console, make_env_from_args, parse_overrides
+from bicl.errors import BiclError
 
 
 @dataclass(frozen=True)
@@ -34,7 +42,6 @@ def _env_args(p) -> None:
 
 
 def _env_run(env, args) -> dict:
-    from bicl.tasks.route.reference import bench_env
 
     return bench_env(env, batch=args.batch, steps=args.steps, reps=args.reps)
 
@@ -57,7 +64,6 @@ def _solver_args(p) -> None:
 
 
 def _solver_run(env, args) -> dict:
-    from bicl.bench.solver import bench_solver
 
     return bench_solver(env, batch=args.batch, reps=args.reps, reference=not args.no_reference)
 
@@ -88,10 +94,6 @@ def _scaling_args(p) -> None:
 
 
 def _scaling_run(env, args) -> dict:
-    from bicl.bench.solver_scaling import solver_scaling
-    from bicl.commands.common import parse_overrides
-    from bicl.errors import BiclError
-
     try:
         sizes = tuple(int(v) for v in args.sizes.split(","))
     except ValueError:
@@ -126,9 +128,6 @@ def _train_args(p) -> None:
 
 
 def _train_run(env, args) -> dict:
-    from bicl.bench.train import bench_train
-    from bicl.errors import BiclError
-
     if args.episodes < 200 or args.episodes % 200:
         raise BiclError(f"--episodes must be a positive multiple of 200, got {args.episodes}")
     if args.reference_episodes < 8:
@@ -170,9 +169,6 @@ def _sweep_args(p) -> None:
 
 
 def _sweep_run(env, args) -> dict:
-    from bicl.bench.sweep import bench_sweep
-    from bicl.errors import BiclError
-
     if args.episodes < 200 or args.episodes % 200:
         raise BiclError(f"--episodes must be a positive multiple of 200, got {args.episodes}")
     if args.seeds < 1 or any(c < 0 for c in args.c):
@@ -200,9 +196,6 @@ def _group_args(p) -> None:
 
 
 def _group_run(env, args) -> dict:
-    from bicl.bench.group import bench_group
-    from bicl.errors import BiclError
-
     parts = args.env.split("/")
     if len(parts) != 3 or parts[0] != "graph" or not parts[2].isdigit():
         raise BiclError(f"--env must be a frozen graph graph/CONFIG/I, got {args.env!r}")
@@ -254,9 +247,7 @@ def _scale_args(p) -> None:
 
 
 def _scale_run(env, args) -> dict:
-    from bicl.bench.scale import bench_scale
-    from bicl.errors import BiclError
-    from bicl.experiments.scale.ray_backend import require_ray
+    from bicl.experiments.scale.ray_backend import require_ray  # lazy: ray is optional
 
     require_ray()  # a missing Ray is a one-line error before the in-process half runs
     if args.seeds < 1 or args.cpus < 1 or args.eval_every < 1:
@@ -370,8 +361,6 @@ def run(args) -> int:
         print(json.dumps(result))
         return 0
     from rich.table import Table
-
-    from bicl.commands.common import console
 
     table = Table(title=f"bicl bench {args.target} on {args.env}")
     table.add_column("")

@@ -6,8 +6,9 @@ import json
 from collections.abc import Callable
 from typing import Any
 
-from bicl.tasks.protocol import Environment
 from bicl.errors import BiclError
+from bicl.tasks.protocol import Environment
+from bicl.tasks.registry import make
 
 
 def parse_key_values(
@@ -41,7 +42,6 @@ def parse_overrides(items: list[str] | None) -> dict[str, Any]:
 
 def make_env_from_args(name: str, sets: list[str] | None) -> Environment:
     """``bicl.make(name, **parse_overrides(sets))``; every input error is a ``BiclError``."""
-    from bicl.tasks.registry import make
 
     return make(name, **parse_overrides(sets))
 

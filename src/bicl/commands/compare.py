@@ -3,7 +3,8 @@
 Per step and robot: the robot's state (the per-robot leaves of the task's state, e.g. the
 route's position or the graph's node), move ``x``, guard ``y``; per step both rewards and the
 cumulative difference (optimum minus learned). Then whether the optimum's plan is executable
-from local observations (:func:`bicl.analysis.compare.executability`). Prints a table (``--json``: one
+from local observations (:func:`bicl.analysis.compare.executability`). Prints a table (``--json``:
+one
 JSON object) and writes ``plots/compare.png`` under ``--out`` (default ``RUN_DIR/compare``).
 Bad input exits with code 2 and one line, writing nothing (``docs/quality.md``).
 """
@@ -15,7 +16,23 @@ import os
 import tempfile
 from pathlib import Path
 
-from bicl.errors import BiclError
+from bicl.analysis import optimum as opt
+from bicl.analysis.compare import (
+    compare_rewards,
+    describe_robot,
+    episode_from_rollout,
+    executability,
+    format_value,
+    observations,
+)
+from bicl.analysis.executable import best_executable
+from bicl.analysis.optimum import as_rollout
+from bicl.commands.common import console
+from bicl.errors import BiclError, TooLargeError
+from bicl.experiments.config import describe_run
+from bicl.experiments.runner import load_run
+from bicl.rl.evaluation import rollout
+from bicl.rl.trainer import run_algorithm
 
 #: collisions listed in the table output (all of them go into --json)
 _SHOW_COLLISIONS = 10
@@ -53,10 +70,6 @@ def _load(run_dir: str, k: int):
     """The run's algorithm, learner state, the environment to solve and its identity."""
     import jax
 
-    from bicl.experiments.config import describe_run
-    from bicl.experiments.runner import load_run
-    from bicl.rl.trainer import run_algorithm
-
     plan, runs, history, _ = load_run(run_dir)
     info = plan.run_info
     if not 0 <= k < len(info):
@@ -75,15 +88,12 @@ def _optimum(env, with_values: bool = False):
     """``(OptimumResult, tables, None)`` (tables only ``with_values``); ``(OptimumResult,
     None, why)`` when it is too large to solve here but the shipped table holds its plan;
     ``(None, None, why)`` when the task has none or it is too large."""
-    from bicl.errors import TooLargeError
-    from bicl.analysis.optimum import exact_optimum, optimum_with_values, shipped_optimum
-
     try:
         if with_values:
-            return *optimum_with_values(env), None
-        return exact_optimum(env), None, None
+            return *opt.optimum_with_values(env), None
+        return opt.exact_optimum(env), None, None
     except TooLargeError as err:  # beyond the limits: the shipped table's plan, if it has one
-        return shipped_optimum(env), None, str(err)
+        return opt.shipped_optimum(env), None, str(err)
     except BiclError as err:  # no exact_space or a random start
         return None, None, str(err)
 
@@ -93,7 +103,7 @@ def _plot(cmp, with_optimum: bool, path: Path, title: str) -> Path:
     minus learned (bottom; without an optimum: the learned rewards), written atomically."""
     import numpy as np
 
-    from bicl.experiments.plots import plt
+    from bicl.experiments.plots import plt  # lazy: matplotlib, only when drawing
 
     steps = np.arange(len(cmp.b_cum))  # step t as in the table: its reward, the sum up to it
     fig, (top, bottom) = plt.subplots(2, 1, figsize=(8.0, 6.0), sharex=True)
@@ -127,7 +137,6 @@ def _plot(cmp, with_optimum: bool, path: Path, title: str) -> Path:
 
 def _cells(ep, t: int, i: int) -> list[str]:
     """Robot ``i``'s state, move and guard at step ``t`` of an episode (blank once over)."""
-    from bicl.analysis.compare import describe_robot, format_value
 
     if ep is None or t > ep.steps:
         return ["", "", ""]
@@ -139,7 +148,6 @@ def _cells(ep, t: int, i: int) -> list[str]:
 
 def _steps_json(opt, learned, cmp, n_robots: int) -> list[dict]:
     """The per-step rows of ``--json``: both robots' cells, rewards, cumulative difference."""
-    from bicl.analysis.compare import describe_robot
 
     def robot(ep, t, i):
         if ep is None or t > ep.steps:
@@ -172,9 +180,6 @@ def run(args) -> int:
 
     import jax
 
-    from bicl.analysis.compare import compare_rewards, episode_from_rollout, executability, observations
-    from bicl.rl.evaluation import rollout
-
     # greedy moves and guards, as T-Reward executes them; the key only matters for a random start
     ro = jax.jit(lambda st, k: rollout(algo.env, algo.decentralised_policy(st), k))(
         learner, jax.random.PRNGKey(0)
@@ -184,8 +189,6 @@ def run(args) -> int:
     res, tables, why = _optimum(env, with_values=args.executable)
     opt = exe = exe_eta = best = best_missing = None
     if res is not None:
-        from bicl.experiments.optimum_plots import as_rollout
-
         oro = as_rollout(env, res)
         opt = episode_from_rollout(env, oro)
         obs, gobs = observations(env, oro)
@@ -196,8 +199,6 @@ def run(args) -> int:
                 f"the optimum's plan is the shipped table's, too large to solve here: {why}"
             )
         elif args.executable:
-            from bicl.analysis.executable import best_executable
-
             best = best_executable(env, solved=(res, tables))
     # without an optimum the optimum's side is zeros and nothing shows it
     cmp = compare_rewards(opt.reward if opt else [], learned.reward)
@@ -238,12 +239,8 @@ def run(args) -> int:
     _print_table(label, opt, learned, cmp, env.n_robots)
     _print_summary(opt, (learned, arrived), cmp, res, why, exe, exe_eta, plot)
     if best_missing is not None:
-        from bicl.commands.common import console
-
         console().print(f"best executable plan: not searched ({best_missing})")
     if best is not None:
-        from bicl.commands.common import console
-
         value = f"{best.team_return:.2f}"
         if not best.exact:
             value += f" (search budget reached; no executable plan above {best.upper_bound:.2f})"
@@ -258,8 +255,6 @@ def run(args) -> int:
 def _print_table(title: str, opt, learned, cmp, n_robots: int) -> None:
     """The per-step, per-robot table (the optimum's columns only where it exists)."""
     from rich.table import Table
-
-    from bicl.commands.common import console
 
     table = Table(title=title, title_justify="left")
     for col in ("step", "robot"):
@@ -290,7 +285,6 @@ def _print_table(title: str, opt, learned, cmp, n_robots: int) -> None:
 
 def _print_summary(opt, learned_arrived, cmp, res, why, exe, exe_eta, plot) -> None:
     """Returns, where the difference opens up, and the executability check."""
-    from bicl.commands.common import console
 
     learned, arrived = learned_arrived
     played = f"{learned.team_return:.2f} in {learned.steps} steps" + _cut(arrived)

@@ -10,8 +10,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from bicl.analysis.reference import reference
+from bicl.bench.solver import bench_solver
+from bicl.commands.common import console
 from bicl.errors import BiclError
 from bicl.files import atomic_write_json, check_out_dir
+from bicl.solvers.lower_level import MAX_EXACT_COMBOS, exact_combinations
+from bicl.tasks.registry import list_envs, make
 
 
 def add_parser(subparsers) -> None:
@@ -55,12 +60,7 @@ def run(args) -> int:
     import jax
     from rich.table import Table
 
-    from bicl.bench.solver import bench_solver
-    from bicl.commands.common import console
-    from bicl.tasks.registry import list_envs, make
-    from bicl.experiments.plots import plot_route_layout
-    from bicl.analysis.reference import reference
-    from bicl.solvers.lower_level import MAX_EXACT_COMBOS, exact_combinations
+    from bicl.tasks.route.draw import plot_route_layout  # lazy: matplotlib, only for drawing
 
     con = console()
     out.mkdir(parents=True, exist_ok=True)
@@ -109,7 +109,7 @@ def run(args) -> int:
             "picture": picture.name,
         }
     atomic_write_json(out / "summary.json", summary)
-    from bicl.experiments.plots import plot_comm_networks
+    from bicl.tasks.draw import plot_comm_networks  # lazy: matplotlib, only for drawing
 
     networks = {
         n: make(n).params.comm_graph for n in names if make(n).params.comm_graph is not None

@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import json
 
-from bicl.commands.common import add_set_argument, make_env_from_args
+from bicl.analysis import optimum as opt
+from bicl.analysis.observability import imitation_bound, observed_teammates
+from bicl.commands.common import add_set_argument, console, make_env_from_args
+from bicl.errors import BiclError, TooLargeError
 
 #: the exact solve's limits here (route/N4_M4, 9.4 M pairs, fits; N5_M4 does not)
 OPTIMUM_LIMITS = {"max_pairs": 10_000_000}
@@ -45,15 +48,10 @@ def add_parser(subparsers) -> None:
 
 def measure(env, with_optimum: bool = True, fit_steps: int = 1000, **kw) -> dict:
     """The JSON-ready measurement of ``bicl infoloss`` for ``env`` (``kw``: episodes, draws)."""
-    from bicl.errors import TooLargeError
-    from bicl.analysis.observability import imitation_bound, observed_teammates
-
     optimum, why = None, None
     if with_optimum:
-        from bicl.analysis.optimum import exact_optimum
-
         try:  # a minute, not hours: a larger instance is measured on random-team anchors only
-            optimum = exact_optimum(env, **OPTIMUM_LIMITS)
+            optimum = opt.exact_optimum(env, **OPTIMUM_LIMITS)
         except TooLargeError as err:
             why = str(err)
     bound = imitation_bound(env, optimum=optimum, fit_steps=fit_steps, **kw)
@@ -67,7 +65,6 @@ def measure(env, with_optimum: bool = True, fit_steps: int = 1000, **kw) -> dict
 
 def run(args) -> int:
     """Measure and print."""
-    from bicl.errors import BiclError
 
     for flag, value, low in (
         ("--fit-steps", args.fit_steps, 0),
@@ -94,8 +91,6 @@ def run(args) -> int:
         print(json.dumps(out))
         return 0
     from rich.table import Table
-
-    from bicl.commands.common import console
 
     seen = out["observed_teammates"]
     model = "sensing range" if seen is None else f"fixed network, {seen:g} teammates observed"

@@ -4,12 +4,16 @@ from __future__ import annotations
 
 import json
 
-from bicl.commands.common import add_set_argument, make_env_from_args
+from bicl.analysis import optimum as opt
+from bicl.analysis.executable import MAX_NODES, best_executable
+from bicl.analysis.optimum import MAX_EVALS, MAX_PAIRS, MAX_STATES
+from bicl.commands.common import add_set_argument, console, make_env_from_args
+from bicl.errors import BiclError, TooLargeError
+from bicl.experiments.optimum_plots import plot_optimum
 
 
 def add_parser(subparsers) -> None:
     """Register ``bicl optimum``."""
-    from bicl.analysis.optimum import MAX_EVALS, MAX_PAIRS, MAX_STATES
 
     p = subparsers.add_parser(
         "optimum",
@@ -50,15 +54,12 @@ def add_parser(subparsers) -> None:
 
 def run(args) -> int:
     """Compute, print and optionally draw the exact optimum."""
-    from bicl.errors import BiclError
 
     if args.max_nodes is not None and not args.executable:
         raise BiclError("--max-nodes needs --executable")
     if args.max_nodes is not None and args.max_nodes < 1:
         raise BiclError(f"--max-nodes must be >= 1, got {args.max_nodes}")
     env = make_env_from_args(args.env, args.sets)
-    from bicl.errors import TooLargeError
-    from bicl.analysis.optimum import exact_optimum, optimum_with_values, shipped_optimum
 
     limits = {
         "max_states": args.max_states,
@@ -69,12 +70,12 @@ def run(args) -> int:
     try:
         # with --executable, one solve that also keeps the value tables the search bounds by
         if args.executable:
-            res, tables = optimum_with_values(env, **limits)
+            res, tables = opt.optimum_with_values(env, **limits)
         else:
-            res = exact_optimum(env, **limits)
+            res = opt.exact_optimum(env, **limits)
     except TooLargeError as err:
         # beyond these limits: the shipped table's plan, if it holds one (solved beyond them)
-        res = shipped_optimum(env)
+        res = opt.shipped_optimum(env)
         if res is None:
             raise
         if args.executable:  # the search bounds by the DP's value tables, which ship nowhere
@@ -82,13 +83,9 @@ def run(args) -> int:
         shipped = True
     exe = None
     if args.executable:
-        from bicl.analysis.executable import MAX_NODES, best_executable
-
         exe = best_executable(env, max_nodes=args.max_nodes or MAX_NODES, solved=(res, tables))
     plot = None
     if args.plot:
-        from bicl.experiments.optimum_plots import plot_optimum
-
         drawn = plot_optimum(env, res, args.plot)
         plot = None if drawn is None else str(drawn)
     if args.json:
@@ -97,8 +94,6 @@ def run(args) -> int:
         print(json.dumps(out))
         return 0
     from rich.table import Table
-
-    from bicl.commands.common import console
 
     table = Table(title=f"exact optimum of {args.env}")
     table.add_column("quantity")

@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import json
 
-from bicl.commands.common import add_set_argument, make_env_from_args
+from bicl.analysis.optimum import known_optimum
+from bicl.analysis.reference import reference
+from bicl.commands.common import add_set_argument, console, make_env_from_args
+from bicl.errors import BiclError
 
 
 def add_parser(subparsers) -> None:
@@ -33,16 +36,12 @@ def add_parser(subparsers) -> None:
 
 def run(args) -> int:
     """Compute and print the reference returns."""
-    from bicl.errors import BiclError
 
     if args.episodes < 1:
         raise BiclError(f"--episodes must be >= 1, got {args.episodes}")
     env = make_env_from_args(args.env, args.sets)
 
     import jax
-
-    from bicl.analysis.optimum import known_optimum
-    from bicl.analysis.reference import reference
 
     known = known_optimum(env)
     result = {
@@ -55,8 +54,6 @@ def run(args) -> int:
         print(json.dumps(result))
         return 0
     from rich.table import Table
-
-    from bicl.commands.common import console
 
     table = Table(
         title=f"reference teams on {args.env} ({args.episodes} episodes, seed {args.seed})"

@@ -18,13 +18,16 @@ import os
 from pathlib import Path
 
 from bicl.errors import BiclError
+from bicl.experiments.runner import TrainingInterrupted
 from bicl.experiments.scale.cli import add_backend_arguments, backend_of
+from bicl.reproduce import Settings, reproduce
+from bicl.reproduce.run import use_backend
+from bicl.reproduce.targets import choices
 
 
 def add_parser(subparsers) -> None:
     """Register ``bicl reproduce``; its target choices are the registered target modules'
     (:func:`bicl.reproduce.targets.choices`)."""
-    from bicl.reproduce.targets import choices
 
     p = subparsers.add_parser(
         "reproduce",
@@ -105,10 +108,6 @@ def _compilation_cache() -> None:
 def run(args) -> int:
     """Run ``bicl reproduce``; see the module docstring for the exit codes."""
     import sys
-
-    from bicl.reproduce import Settings, reproduce
-    from bicl.reproduce.run import use_backend
-    from bicl.experiments.runner import TrainingInterrupted
 
     for name in ("seeds", "episodes", "graphs"):
         v = getattr(args, name)

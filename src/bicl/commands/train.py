@@ -19,10 +19,10 @@ from typing import Any
 
 from bicl.commands.common import add_set_argument, console, parse_key_values, parse_overrides
 from bicl.errors import BiclError
-from bicl.experiments.scale.cli import add_backend_arguments, backend_of
 from bicl.experiments.config import c_grid
 from bicl.experiments.report import rich_table
 from bicl.experiments.runner import TrainingDiverged, TrainingInterrupted, resume, train
+from bicl.experiments.scale.cli import add_backend_arguments, backend_of
 
 _DOTTED = re.compile(r"^[A-Za-z_]\w*(\.[A-Za-z_]\w*)*$")
 

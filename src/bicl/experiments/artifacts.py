@@ -11,13 +11,13 @@ from typing import Any
 import jax
 import numpy as np
 
-from bicl.tasks.protocol import Environment
 from bicl.analysis.optimum import QUICK_LIMITS, optimum_return
 from bicl.analysis.reference import reference
 from bicl.experiments import report
 from bicl.experiments.config import Plan, describe_run
 from bicl.experiments.loop import Programs
 from bicl.experiments.rundir import atomic_write_json, metric_rows
+from bicl.tasks.protocol import Environment
 
 
 @dataclasses.dataclass(frozen=True)

@@ -27,12 +27,12 @@ import jax.numpy as jnp
 import optax
 
 from bicl.algos.base import Algorithm, HParams, TrainConfig, get_algorithm
-from bicl.tasks.protocol import Environment
-from bicl.tasks.registry import canonical_name, expand, is_pattern, make
 from bicl.errors import BiclError
-from bicl.version import __version__
 from bicl.experiments.rundir import RUN_FORMAT, to_jsonable
 from bicl.rl.trainer import stack_envs, stack_hparams
+from bicl.tasks.protocol import Environment
+from bicl.tasks.registry import canonical_name, expand, is_pattern, make
+from bicl.version import __version__
 
 #: defaults of the runner's own settings (``config=`` keys next to TrainConfig and HParams)
 RUNNER_DEFAULTS: dict[str, int | bool] = {

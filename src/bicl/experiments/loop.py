@@ -22,10 +22,10 @@ import jax
 import numpy as np
 
 from bicl.errors import BiclError
-from bicl.rl.evaluation import rollout
-from bicl.experiments.progress import Progress
 from bicl.experiments.config import Plan, dataclass_dict, describe_run, env_summary
+from bicl.experiments.progress import Progress
 from bicl.experiments.rundir import Checkpoints, TensorBoard, metric_rows, run_labels, write_metrics
+from bicl.rl.evaluation import rollout
 from bicl.rl.trainer import init_runs, make_chunk
 
 

@@ -1,7 +1,9 @@
-"""Drawings of an exact optimum (:func:`bicl.analysis.optimum.exact_optimum`): the same plots as training's.
+"""Drawings of an exact optimum (:func:`bicl.analysis.optimum.exact_optimum`): the same plots as
+training's.
 
 The optimal trajectory is turned into an :class:`bicl.rl.evaluation.Rollout` and drawn by
-:func:`bicl.experiments.plots.plot_route_trajectory` (position against time, coloured by guard target) or
+:func:`bicl.experiments.plots.plot_route_trajectory` (position against time, coloured by guard
+target) or
 :func:`bicl.experiments.plots.plot_graph_execution` (graph drawings along the episode).
 """
 
@@ -9,13 +11,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import jax
-import jax.numpy as jnp
-import numpy as np
-
-from bicl.tasks.protocol import Environment
-from bicl.rl.evaluation import Rollout
 from bicl.analysis.optimum import OptimumResult, as_rollout
+from bicl.tasks.protocol import Environment
 
 
 def plot_optimum(

@@ -20,6 +20,7 @@ from bicl.tasks.draw import save_figure  # noqa: E402
 # --------------------------------------------------------------------------------------------
 # training plots (run directories of ``bicl train``)
 
+
 def plot_training_curves(
     episodes,
     rl_reward,

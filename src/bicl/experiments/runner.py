@@ -20,9 +20,8 @@ from typing import Any
 import jax
 import numpy as np
 
-from bicl.errors import BiclError
-from bicl.rl.evaluation import evaluate
 from bicl.analysis.stats import bootstrap_ci
+from bicl.errors import BiclError
 from bicl.experiments.artifacts import Results, finish
 from bicl.experiments.config import (
     DEFAULT_C,
@@ -45,6 +44,7 @@ from bicl.experiments.loop import (
     programs,
     run_loop,
 )
+from bicl.experiments.progress import Progress
 from bicl.experiments.rundir import (
     Checkpoints,
     atomic_write_json,
@@ -54,8 +54,8 @@ from bicl.experiments.rundir import (
     prepare_run_dir,
     read_json,
 )
-from bicl.experiments.progress import Progress
 from bicl.experiments.scale.blocks import Block, BlockResult, install_run_dir, resume_block
+from bicl.rl.evaluation import evaluate
 from bicl.rl.trainer import run_algorithm
 
 __all__ = [
@@ -104,7 +104,8 @@ def train(
             none for a baseline), ``seeds``, ``seed``, ``episodes``, ``overrides`` (environment
             parameters), ``config`` (TrainConfig / HParams / runner / dotted algorithm fields).
         backend: None (here, in this process) or a backend that trains the plan elsewhere,
-            e.g. :class:`bicl.experiments.scale.ray_backend.RayBackend`; same run directory, same results
+            e.g. :class:`bicl.experiments.scale.ray_backend.RayBackend`; same run directory, same
+            results
             (``docs/scale.md``).
 
     Raises:

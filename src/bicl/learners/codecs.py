@@ -24,10 +24,10 @@ import distrax
 import jax
 import jax.numpy as jnp
 
-from bicl.tasks.protocol import ContinuousMoves, Environment
 from bicl.learners.ddpg import VelocityCodec
 from bicl.learners.qmix import velocity_levels
 from bicl.rl.networks import masked_logits
+from bicl.tasks.protocol import ContinuousMoves, Environment
 
 
 class GumbelGuardCodec:

@@ -21,11 +21,11 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from bicl.tasks.protocol import ContinuousMoves, Environment
 from bicl.rl.features import critic_state, on_off_auto
 from bicl.rl.networks import MLP, PerRobot, Shared, lr_factor, scale_updates, soft_update
 from bicl.rl.replay import discount
 from bicl.rl.transition import Transition
+from bicl.tasks.protocol import ContinuousMoves, Environment
 
 
 class DDPGCodec(Protocol):

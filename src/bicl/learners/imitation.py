@@ -11,9 +11,9 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from bicl.tasks.protocol import Environment
 from bicl.rl.features import guard_inputs, move_feature_dim
 from bicl.rl.networks import MLP, PerRobot, masked_logits
+from bicl.tasks.protocol import Environment
 
 
 @struct.dataclass

@@ -17,10 +17,10 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from bicl.tasks.protocol import Environment
 from bicl.rl.features import critic_state, on_off_auto
 from bicl.rl.networks import MLP, PerRobot
 from bicl.rl.transition import Transition
+from bicl.tasks.protocol import Environment
 
 
 class PPOCodec(Protocol):

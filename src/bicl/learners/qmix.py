@@ -18,7 +18,6 @@ import numpy as np
 import optax
 from flax import struct
 
-from bicl.tasks.protocol import ContinuousMoves, DiscreteMoves, Environment
 from bicl.rl.features import critic_state, on_off_auto
 from bicl.rl.networks import (
     MLP,
@@ -31,6 +30,7 @@ from bicl.rl.networks import (
 )
 from bicl.rl.replay import discount
 from bicl.rl.transition import Transition
+from bicl.tasks.protocol import ContinuousMoves, DiscreteMoves, Environment
 
 
 class QMIXCodec(Protocol):
@@ -47,7 +47,8 @@ class QMIXCodec(Protocol):
 
 def velocity_levels(space: ContinuousMoves, levels: int) -> jax.Array:
     """float32[levels]: velocities evenly spaced over ``[low, high]`` (with ``v_max = 3`` and 7
-    levels, the integer speeds -3..3 that the exact optimum of :mod:`bicl.analysis.optimum` uses)."""
+    levels, the integer speeds -3..3 that the exact optimum of :mod:`bicl.analysis.optimum`
+    uses)."""
     if levels < 2:
         raise ValueError(f"velocity levels must be >= 2, got {levels}")
     # float64 grid, then float32: jnp.linspace in float32 misses e.g. -1 by one ulp

@@ -25,8 +25,12 @@ import time
 from pathlib import Path
 from typing import Any
 
+from bicl.experiments.rundir import atomic_write_json
 from bicl.reproduce.experiments import QUICK, Settings
-from bicl.reproduce.targets import TARGETS, Target, choices, order, targets_of
+from bicl.reproduce.extras import compute_extras
+from bicl.reproduce.report import build_report
+from bicl.reproduce.run import finished_cells, run_grid
+from bicl.reproduce.targets import TARGETS, Target, check_algorithms, choices, order, targets_of
 
 __all__ = ["QUICK", "TARGETS", "Settings", "Target", "choices", "order", "reproduce"]
 
@@ -55,12 +59,6 @@ def reproduce(
     invocation record}``. Raises ``BiclError`` for bad input or missing algorithms before
     anything is written.
     """
-    from bicl.reproduce.extras import compute_extras
-    from bicl.reproduce.report import build_report
-    from bicl.reproduce.run import finished_cells, run_grid
-    from bicl.reproduce.targets import check_algorithms
-    from bicl.experiments.rundir import atomic_write_json
-
     settings = settings or Settings()
     targets = targets_of(target)
     for t in targets:  # build the cells now: bad settings fail before anything is written

@@ -4,8 +4,10 @@ every target writes from them (``cells.csv``/``.json``, ``curves.csv``, ``marl_e
 Conventions (also in ``docs/reproduce.md``):
 
 * a cell's numbers are taken at its **last evaluation point**; means and **95% percentile
-  bootstrap CIs over seeds** (:func:`bicl.analysis.stats.bootstrap_ci`), with every seed's value listed;
-* the **convergence episode** (`docs/training.md`, :func:`bicl.analysis.stats.convergence_episode`) is
+  bootstrap CIs over seeds** (:func:`bicl.analysis.stats.bootstrap_ci`), with every seed's value
+  listed;
+* the **convergence episode** (`docs/training.md`, :func:`bicl.analysis.stats.convergence_episode`)
+is
   read from the seed-mean RL-Reward curve, as the paper does for Bi-CL ("the RL-Reward curve can
   represent the convergence"); for the baselines RL-Reward *is* their decentralised return. The
   T-Reward version is in ``t_convergence_episode``;
@@ -21,10 +23,11 @@ from pathlib import Path
 
 import numpy as np
 
-from bicl.reproduce.experiments import Cell, method_name
-from bicl.reproduce.extras import extras_key
+from bicl.analysis.optimum import optimality_gap
 from bicl.analysis.stats import bootstrap_ci, convergence_episode
 from bicl.experiments.rundir import read_json, read_metrics_jsonl
+from bicl.reproduce.experiments import Cell, method_name
+from bicl.reproduce.extras import extras_key
 
 #: columns of cells.csv / keys of each record of cells.json: one row per (cell, c)
 CELL_COLUMNS: tuple[str, ...] = (
@@ -178,7 +181,6 @@ def _mean_ci(prefix: str, values: np.ndarray) -> dict:
 def cell_entries(d: CellData, extras: dict, out: Path) -> list[dict]:
     """One row of :data:`CELL_COLUMNS` per c of the cell; ``extras``: ``extras.json``'s
     entries (:mod:`bicl.reproduce.extras`)."""
-    from bicl.analysis.optimum import optimality_gap
 
     cell = d.cell
     env_extra = extras.get(extras_key(cell), {})

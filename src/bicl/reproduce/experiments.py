@@ -33,8 +33,9 @@ import json
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from bicl.tasks.registry import expand
 from bicl.errors import BiclError
+from bicl.learners.qmix import QMIXConfig
+from bicl.tasks.registry import expand
 
 #: the c the paper uses for Bi-CL in the baseline comparisons ("the R-Gaps are small")
 BASELINE_C = 10.0
@@ -129,7 +130,6 @@ class Settings:
                 "h": PAPER_H / scale,
                 "reference": QUICK.reference,
             }
-        from bicl.learners.qmix import QMIXConfig  # lazy: jax
 
         uses_epsilon = algo == "qmix" or (algo in EPSILON_ALGOS and discrete_moves)
         if uses_epsilon and episodes // 2 < QMIXConfig.eps_decay_episodes:

@@ -14,7 +14,13 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from bicl.analysis.optimum import optimum_return
+from bicl.analysis.reference import naive_team_return, random_team_return
+from bicl.analysis.throughput import bench_env
+from bicl.experiments.rundir import atomic_write_json
+from bicl.experiments.runner import env_summary
 from bicl.reproduce.experiments import Cell
+from bicl.tasks.registry import make
 
 
 def extras_key(cell: Cell) -> str:
@@ -35,24 +41,19 @@ def load_extras(out: Path) -> dict:
 def _env_fingerprint(env) -> str:
     import hashlib
 
-    from bicl.experiments.runner import env_summary
-
     return hashlib.sha256(json.dumps(env_summary(env), sort_keys=True).encode()).hexdigest()[:16]
 
 
 def compute_extras(cells: Sequence[Cell], out: Path) -> dict:
-    """Per environment of ``cells``: the exact optimum (``bicl.analysis.optimum.optimum_return``; None
+    """Per environment of ``cells``: the exact optimum (``bicl.analysis.optimum.optimum_return``;
+    None
     when too large), the naive and random reference teams (``bicl.analysis.reference``) and, for the
     first environment of each ``bench_group`` (``Cell.meta``, default the environment: one per
     route preset / graph configuration), the batched env's steps/s against the NumPy reference
-    (``bicl.tasks.route.reference.bench_env``, small batch). Cached in ``OUT/extras.json`` (recomputed when
+    (``bicl.analysis.throughput.bench_env``, small batch). Cached in ``OUT/extras.json``
+    (recomputed when
     an environment's parameters change); returns the whole cache."""
     import jax
-
-    from bicl.tasks.registry import make
-    from bicl.analysis.optimum import optimum_return
-    from bicl.analysis.reference import naive_team_return, random_team_return
-    from bicl.experiments.rundir import atomic_write_json
 
     cache = load_extras(out)
     changed = False
@@ -73,8 +74,6 @@ def compute_extras(cells: Sequence[Cell], out: Path) -> dict:
         entry["random"] = random_team_return(env, key, 30)
         group = cell.meta.get("bench_group", cell.env) + name[len(cell.env) :]  # + overrides
         if group not in benched and env.reference_env() is not None:
-            from bicl.tasks.route.reference import bench_env
-
             b = bench_env(env, batch=256, steps=100, reps=3, ref_time=0.2)
             entry["jax_steps_per_s"] = b["jax_steps_per_s"]
             entry["reference_steps_per_s"] = b["reference_steps_per_s"]

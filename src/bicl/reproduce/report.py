@@ -14,6 +14,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from bicl.experiments.rundir import atomic_write_json, atomic_write_text, read_metrics_jsonl
 from bicl.reproduce.cells import (
     CELL_COLUMNS,
     CellData,
@@ -28,7 +29,6 @@ from bicl.reproduce.extras import extras_key, load_extras
 from bicl.reproduce.run import equivalents, locate
 from bicl.reproduce.tables import fmt, write_rows
 from bicl.reproduce.targets import TARGETS, Results, Target, all_cells, order
-from bicl.experiments.rundir import atomic_write_json, atomic_write_text, read_metrics_jsonl
 
 
 def load_target(target: Target, out: Path, settings: Settings) -> list[CellData]:
@@ -69,7 +69,8 @@ def _cost_lines(datas: Sequence[CellData], out: Path, extras: dict) -> list[str]
     if bench:
         lines += [
             "",
-            "Raw environment throughput (`bicl.tasks.route.reference`, batch 256 x 100 steps, random actions; "
+            "Raw environment throughput (`bicl.analysis.throughput`, batch 256 x 100 steps, "
+            "random actions; "
             "NumPy/Gymnasium reference for comparison):",
             "",
             "| env | batched JAX steps/s | NumPy reference steps/s |",
@@ -152,7 +153,8 @@ def _header(datas: Sequence[CellData], settings: Settings, run_info: dict | None
         "RL - T. Returns are undiscounted and unshaped, goal bonus included. Our route and graph "
         "layouts are our own (the paper publishes none), so absolute values differ from the "
         "paper's; directions and gaps are what we compare. Optimum = exact centralised optimum "
-        "(`bicl.analysis.optimum`; route: over integer velocities, a lower bound on the true optimum), "
+        "(`bicl.analysis.optimum`; route: over integer velocities, a lower bound on the true "
+        "optimum), "
         "optimality gap = (optimum - T-Reward) / |optimum|; naive team = all robots at the best "
         "constant speed with greedy guards (`bicl.analysis.reference`).",
         "",

@@ -39,12 +39,12 @@ from pathlib import Path
 from typing import Any
 
 from bicl.errors import BiclError
-from bicl.experiments.progress import Progress
-from bicl.reproduce.experiments import NO_C, Cell, Settings
-from bicl.reproduce.targets import Target, all_cells
 from bicl.experiments import runner
+from bicl.experiments.progress import Progress
 from bicl.experiments.rundir import RUN_FORMAT, atomic_write_json, to_jsonable
 from bicl.experiments.scale.blocks import Block, install_run_dir, resume_block
+from bicl.reproduce.experiments import NO_C, Cell, Settings
+from bicl.reproduce.targets import Target, all_cells
 
 
 @dataclasses.dataclass

@@ -15,8 +15,8 @@ from typing import Any, ClassVar
 import jax
 from flax import struct
 
-from bicl.tasks.protocol import Environment
 from bicl.rl.evaluation import Policy
+from bicl.tasks.protocol import Environment
 
 
 @struct.dataclass

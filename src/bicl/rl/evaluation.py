@@ -12,8 +12,8 @@ from typing import Any
 import jax
 from flax import struct
 
-from bicl.tasks.protocol import Environment, episode_over
 from bicl.rl.transition import masked_step
+from bicl.tasks.protocol import Environment, episode_over
 
 Policy = Callable[[Any, jax.Array], tuple[jax.Array, jax.Array]]
 

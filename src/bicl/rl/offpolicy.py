@@ -18,9 +18,9 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from bicl.tasks.protocol import Environment, episode_over
 from bicl.errors import InvalidParamError
 from bicl.rl.transition import Transition, masked_step, record
+from bicl.tasks.protocol import Environment, episode_over
 
 
 @struct.dataclass

@@ -16,8 +16,8 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from bicl.tasks.protocol import Environment, episode_over
 from bicl.rl.transition import Transition, masked_step, record
+from bicl.tasks.protocol import Environment, episode_over
 
 
 class OnPolicyLoop:

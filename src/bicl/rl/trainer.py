@@ -18,8 +18,8 @@ from flax import struct
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
-from bicl.rl.algorithm import Algorithm, HParams
 from bicl.errors import BiclError
+from bicl.rl.algorithm import Algorithm, HParams
 from bicl.rl.evaluation import evaluate
 
 

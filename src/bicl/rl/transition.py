@@ -1,6 +1,7 @@
 """One step of experience: the masked step every rollout takes, and the transition it records.
 
-Evaluation (:func:`bicl.rl.evaluation.rollout`), the reference teams (:mod:`bicl.analysis.reference`) and
+Evaluation (:func:`bicl.rl.evaluation.rollout`), the reference teams
+(:mod:`bicl.analysis.reference`) and
 both collection loops (:mod:`bicl.rl.offpolicy`, :mod:`bicl.rl.onpolicy`) step
 their environments through :func:`masked_step`, so an episode that has ended is frozen in the
 same way everywhere (its state kept, its reward zero, nothing reset: the true final state is

@@ -28,9 +28,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from bicl.errors import InvalidParamError, TooLargeError
 from bicl.solvers.alignment import alignment_penalty
 from bicl.tasks.protocol import Environment
-from bicl.errors import InvalidParamError, TooLargeError
 
 #: Largest number of joint combinations the exact solver enumerates per state.
 MAX_EXACT_COMBOS = 1 << 18

@@ -228,7 +228,8 @@ class Environment(struct.PyTreeNode, abc.ABC):
         """The same instance with every parameter that only changes what robots observe set
         to one fixed value. Observations do not enter the centralised optimum, so instances
         that differ only in them share one entry of the shipped optima table
-        (``bicl.analysis.optimum.params_digest``). Default: the task itself (every parameter counts)."""
+        (``bicl.analysis.optimum.params_digest``). Default: the task itself (every parameter
+        counts)."""
         return self
 
     def padded_to(self, group: Sequence[Environment]) -> Environment:

@@ -17,8 +17,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from bicl.tasks.protocol import Environment
 from bicl.errors import InvalidParamError, UnknownEnvError
+from bicl.tasks.protocol import Environment
 
 # family -> factory(rest_of_name or None, **overrides)
 _FAMILIES: dict[str, Callable[..., Environment]] = {}

@@ -27,8 +27,9 @@ def add_backend_arguments(parser, unit: str) -> None:
 
 def backend_of(args) -> Any:
     """The backend ``args`` ask for: None for local (nothing imported), a
-    :class:`~bicl.experiments.scale.ray_backend.RayBackend` (not started yet) for ray. A missing Ray or an
+    :class:`~bicl.experiments.scale.ray_backend.RayBackend` (not started yet) for ray. A missing
+    Ray or an
     ``--address`` without ``--backend ray`` is a one-line ``BiclError``."""
-    from bicl.experiments.scale.ray_backend import make_backend
+    from bicl.experiments.scale.ray_backend import make_backend  # lazy: ray is optional
 
     return make_backend(args.backend, args.address)

@@ -1,7 +1,8 @@
 """Blocks as Ray tasks: ``bicl train / reproduce --backend ray [--address ADDR]``.
 
 :class:`RayBackend` connects to a cluster (``address``) or starts Ray on this machine, and runs
-each :class:`~bicl.experiments.scale.blocks.Block` as a task of :func:`~bicl.experiments.scale.blocks.compute_block`
+each :class:`~bicl.experiments.scale.blocks.Block` as a task of
+:func:`~bicl.experiments.scale.blocks.compute_block`
 with the resources it needs (``num_cpus``; ``num_gpus`` where the cluster has GPUs). A task
 whose worker dies (killed, out of memory, a lost node) is run again, up to ``max_retries``
 times; an error raised by the training itself is not (it would fail the same way again).

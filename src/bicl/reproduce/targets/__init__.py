@@ -12,6 +12,7 @@ from __future__ import annotations
 import importlib
 from collections.abc import Sequence
 
+from bicl.algos.base import ALGORITHMS
 from bicl.errors import BiclError
 from bicl.reproduce.experiments import Cell, Settings
 from bicl.reproduce.targets.base import Results, Target
@@ -84,7 +85,6 @@ def all_cells(settings: Settings, groups: bool = True) -> list[Cell]:
 
 def check_algorithms(targets: Sequence[Target]) -> None:
     """A :class:`BiclError` naming every algorithm the targets need that is not registered."""
-    from bicl.algos.base import ALGORITHMS
 
     missing: dict[str, list[str]] = {}
     for t in targets:

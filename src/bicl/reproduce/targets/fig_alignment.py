@@ -29,7 +29,7 @@ def cells(settings: Settings):
 
 def plot_alignment(datas: Sequence[CellData], path: Path) -> Path | None:
     """One panel per c: the seed-mean RL-Reward (band: range over seeds), T-Reward dashed."""
-    from bicl.experiments import plots
+    from bicl.experiments import plots  # lazy: matplotlib, only when the figure is drawn
 
     if not datas:
         return None

@@ -18,6 +18,7 @@ from bicl.reproduce.claims import Claim, spearman, verdict
 from bicl.reproduce.experiments import ROUTE_EPISODES, Settings, check_preset, route_cell
 from bicl.reproduce.tables import fmt, image, mean_ci, write_rows
 from bicl.reproduce.targets.base import Results, Target
+from bicl.tasks.registry import make
 
 #: penalty scales: none, small, the paper's best region
 OBS_C: tuple[float, ...] = (0.0, 1.0, 10.0)
@@ -38,7 +39,6 @@ COLUMNS = (
 
 def cells(settings: Settings):
     """One Bi-CL cell per neighbour count on the study's preset (``route/N5_M4``)."""
-    from bicl.tasks.registry import make
 
     preset = check_preset(settings.observability_preset)
     out = []
@@ -65,7 +65,7 @@ def _band(rows: Sequence[dict], metric: str) -> tuple[list, list, list]:
 
 def plot_observability(table: Sequence[dict], path: Path) -> Path | None:
     """Two panels against observed teammates: T-Reward and R-Gap, a line per c with CIs."""
-    from bicl.experiments import plots
+    from bicl.experiments import plots  # lazy: matplotlib, only when the figure is drawn
 
     if not table:
         return None

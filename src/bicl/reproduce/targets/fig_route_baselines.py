@@ -63,7 +63,7 @@ def _series(d: CellData, c: float, metric: str, label: str, ls: str = "-") -> di
 def plot_route_baselines(datas: Sequence[CellData], path: Path) -> Path | None:
     """One panel per preset: Bi-CL's RL-Reward (solid) and T-Reward (dashed), each baseline's
     return."""
-    from bicl.experiments import plots
+    from bicl.experiments import plots  # lazy: matplotlib, only when the figure is drawn
 
     panels = []
     for preset in ROUTE_PRESETS:

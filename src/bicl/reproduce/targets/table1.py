@@ -11,6 +11,7 @@ from __future__ import annotations
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
+from bicl.experiments.rundir import atomic_write_text
 from bicl.reproduce.claims import Claim, spearman, verdict
 from bicl.reproduce.experiments import (
     ROUTE_EPISODES,
@@ -22,7 +23,6 @@ from bicl.reproduce.experiments import (
 )
 from bicl.reproduce.tables import fmt, latex_table, mean_ci, pct, select
 from bicl.reproduce.targets.base import Results, Target
-from bicl.experiments.rundir import atomic_write_text
 
 #: penalty scales of Table I / the alignment figure (paper §V-A)
 TABLE1_C: tuple[float, ...] = (0.0, 1.0, 5.0, 10.0, 50.0)

@@ -16,13 +16,13 @@ from pathlib import Path
 
 import numpy as np
 
+from bicl.analysis.stats import bootstrap_ci, iqm
 from bicl.errors import BiclError
+from bicl.experiments.rundir import atomic_write_text
 from bicl.reproduce.claims import COMPARABLE_TOL, Claim, comparable, verdict
 from bicl.reproduce.experiments import BASELINE_C, NO_C, QUICK, Cell, Settings, method_name
 from bicl.reproduce.tables import fmt, latex_table, mean_ci, pct, select, write_rows
 from bicl.reproduce.targets.base import Results, Target
-from bicl.analysis.stats import bootstrap_ci, iqm
-from bicl.experiments.rundir import atomic_write_text
 
 #: the graph target's episode budget (`bicl.reproduce.experiments`'s docstring says why)
 GRAPH_EPISODES = 10000

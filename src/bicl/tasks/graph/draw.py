@@ -8,8 +8,8 @@ edge ``e`` means ``v`` can guard ``e``. Robots of an optional state are shown as
 from __future__ import annotations
 
 import os
-from pathlib import Path
 from collections.abc import Sequence
+from pathlib import Path
 
 import jax
 import networkx as nx
@@ -162,7 +162,8 @@ def plot_graphs(
 def plot_graph_execution(
     env, rollout, path: str | Path, title: str | None = None, max_panels: int = 8
 ) -> Path:
-    """One graph-task execution as a strip of graph drawings (:func:`bicl.tasks.graph.draw.plot_graphs`)
+    """One graph-task execution as a strip of graph drawings
+    (:func:`bicl.tasks.graph.draw.plot_graphs`)
     at evenly spaced time steps, each titled with the robots' guarded edges that step."""
     seq, length = final_states(env, rollout)
     picks = np.unique(np.linspace(0, length, min(max_panels, length + 1)).round().astype(int))

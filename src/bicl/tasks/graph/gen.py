@@ -48,8 +48,8 @@ from typing import Any
 import networkx as nx
 import numpy as np
 
-from bicl.tasks.graph.spec import CONFIGS, DENSITIES, N_FROZEN, dumps_graph, make_graph, save_graph
 from bicl.errors import InvalidParamError
+from bicl.tasks.graph.spec import CONFIGS, DENSITIES, N_FROZEN, dumps_graph, make_graph, save_graph
 
 #: density -> (probability an edge is guardable, guard nodes per guardable edge, cap per node)
 GUARD_RULES = {"sparse": (0.5, 1, 2), "dense": (1.0, 2, 4)}

@@ -4,7 +4,8 @@ Written the way a Gymnasium user would write it: one environment object built fr
 JSON description (:func:`bicl.tasks.graph.spec.graph_to_dict`: lists of edges, costs and guardable
 pairs, no environment arrays), neighbour sets and an edge-id dict, hop distances by breadth-first
 search once in ``__init__``, and Python loops over robots and edges in ``step``. Same semantics as
-:class:`bicl.tasks.graph.env.GraphEnv`: a move is the next node (a neighbour or staying; a robot at the
+:class:`bicl.tasks.graph.env.GraphEnv`: a move is the next node (a neighbour or staying; a robot at
+the
 goal only stays; anything else counts as staying), a guard is ``edge + 1`` for an edge guardable
 from the robot's *new* node (anything else counts as no guard), a traversed edge's cost is
 multiplied by ``alpha_star`` per *other* robot guarding it, staying costs nothing, arrived robots

@@ -23,10 +23,10 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from bicl.errors import InvalidParamError, UnknownEnvError
 from bicl.tasks.observation import comm_network, paper_neighbours, with_observation
 from bicl.tasks.params import INT32_MAX, flag, integer, matrix, number
 from bicl.tasks.protocol import ContinuousMoves, Environment, ExactSpace
-from bicl.errors import InvalidParamError, UnknownEnvError
 from bicl.tasks.registry import capability, register
 
 

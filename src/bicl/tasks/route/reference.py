@@ -1,8 +1,7 @@
 """The route task as a plain Python/NumPy Gymnasium env: ``RouteEnv.reference_env``, the
-reference side of ``bicl bench env`` (``bicl.bench.env``)."""
+reference side of ``bicl bench env`` (``bicl.analysis.throughput``)."""
 
 from __future__ import annotations
-
 
 import gymnasium as gym
 import numpy as np

@@ -6,7 +6,8 @@ vmapped over a batch of environments, auto-resetting finished episodes. The refe
 what a Gymnasium user would write for the task: one environment object, Python loops over robots
 (and adversaries or edges), stepped in a Python loop with ``reset()`` when an episode ends. The
 reference is the environment's own optional capability ``reference_env()`` (`docs/protocol.md`):
-:class:`~bicl.tasks.route.reference.NumpyRouteEnv` for the route task, :class:`~bicl.tasks.graph.reference.NumpyGraphEnv`
+:class:`~bicl.tasks.route.reference.NumpyRouteEnv` for the route task,
+:class:`~bicl.tasks.graph.reference.NumpyGraphEnv`
 for the graph task. Both sides compute the reward, the next state and every
 robot's local observation on each step, and sample actions from the same distribution:
 
