@@ -10,14 +10,7 @@ import sys
 
 import numpy as np
 import pytest
-from test_runner import (  # noqa: F401 (compile_cache: a fixture)
-    BASELINE_CONFIG,
-    BASELINES,
-    CONFIG,
-    ENV,
-    _patched_chunk,
-    compile_cache,
-)
+from test_runner import BASELINE_CONFIG, BASELINES, CONFIG, ENV, _patched_chunk
 
 from bicl.cli import main
 from bicl.experiments import runner

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import csv
 import json
-import os
 import shutil
 
 import jax
@@ -68,22 +67,12 @@ def stand_ins():
 
 
 @pytest.fixture(scope="module", autouse=True)
-def compile_cache(tmp_path_factory):
-    """A persistent XLA cache for the module: cells with the same shapes load each other's
-    programs, and a resumed cell does not compile again."""
-    from jax.experimental.compilation_cache import compilation_cache as cc
-
-    root = tmp_path_factory.getbasetemp()
-    shared = (root.parent if os.environ.get("PYTEST_XDIST_WORKER") else root) / "jax-cache"
-    before = jax.config.jax_compilation_cache_dir
+def small_programs_cached(compile_cache):
+    """Cells with the same shapes load each other's programs, the small ones included."""
     min_time = jax.config.jax_persistent_cache_min_compile_time_secs
-    jax.config.update("jax_compilation_cache_dir", str(shared))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)  # the small ones add up
-    cc.reset_cache()
-    yield shared
-    jax.config.update("jax_compilation_cache_dir", before)
+    yield
     jax.config.update("jax_persistent_cache_min_compile_time_secs", min_time)
-    cc.reset_cache()
 
 
 @pytest.fixture(scope="module")

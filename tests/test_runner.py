@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import csv
 import json
-import os
 
 import jax
 import jax.numpy as jnp
@@ -38,22 +37,6 @@ KW = dict(
     c=10.0, seeds=2, seed=0, overrides=OVERRIDES, config={**CONFIG, "reference": False},
     progress=False,
 )  # fmt: skip
-
-
-@pytest.fixture(scope="session", autouse=True)
-def compile_cache(tmp_path_factory):
-    """A persistent XLA cache for the session (shared by xdist workers): train(16) and
-    train(48) compile to the same program, so the second one loads it."""
-    from jax.experimental.compilation_cache import compilation_cache as cc
-
-    root = tmp_path_factory.getbasetemp()
-    shared = (root.parent if os.environ.get("PYTEST_XDIST_WORKER") else root) / "jax-cache"
-    before = jax.config.jax_compilation_cache_dir
-    jax.config.update("jax_compilation_cache_dir", str(shared))
-    cc.reset_cache()  # other tests may already have initialised it (without a directory)
-    yield shared
-    jax.config.update("jax_compilation_cache_dir", before)
-    cc.reset_cache()
 
 
 @pytest.fixture(scope="module")
