@@ -130,25 +130,36 @@ def test_qmix_mixer_is_monotonic():
         assert np.all(np.asarray(grad) >= 0.0)
 
 
-def _short_run(name, chunks):
+def _short_run(name, chunks, done=None):
+    """Up to ``chunks`` chunks of 10 iterations (80 episodes); stops early once
+    ``done(start, curve)`` holds (the caller's assertion can then no longer change)."""
     env = bicl.make(name)
     tc = TrainConfig(n_envs=8, eval_every=80, batch_size=64, buffer_size=5000, warmup=256)
     algo = BiCL(env, tc)
     hps = stack_hparams([HParams(c=0.0), HParams(c=10.0)])
     runs = init_runs(algo, jax.random.split(jax.random.PRNGKey(0), 2), hps)
     _, start = make_chunk(algo, 0)(runs, hps)
+    start = np.asarray(start["t_reward"])
     chunk = make_chunk(algo, 10)
     curve = []
     for _ in range(chunks):
         runs, m = chunk(runs, hps)
         curve.append(np.asarray(m["t_reward"]))
-    return np.asarray(start["t_reward"]), np.stack(curve), m
+        if done is not None and done(start, np.stack(curve)):
+            break
+    return start, np.stack(curve), m
 
 
 def test_short_training_improves_t_reward():
     """A few hundred episodes of Bi-CL beat the untrained policies' decentralised return."""
-    start, curve, m = _short_run("route/N3_M3", 4)
-    assert np.all(curve.max(axis=0) > start + 5.0), (start, curve)
+
+    def improved(start, curve):
+        return np.all(curve.max(axis=0) > start + 5.0)
+
+    # up to 320 episodes; the best-so-far only grows, so stopping once both seeds improved
+    # keeps the assertion's outcome (both seeds pass after the first 80 episodes, by 20+)
+    start, curve, m = _short_run("route/N3_M3", 4, improved)
+    assert improved(start, curve), (start, curve)
     assert np.all(np.isfinite(np.asarray(m["imitation_loss"])))
 
 
@@ -292,7 +303,9 @@ def test_route_qmix_upper_level_moves_on_integer_speeds():
     assert bool(jnp.all(codec.mask(env, s))) and codec.mask(env, s).shape == (3, 7)
     us = algo.upper.init(jax.random.PRNGKey(0))
     keys = jax.random.split(jax.random.PRNGKey(1), 2000)
-    (x, y), _ = jax.vmap(lambda k: algo.upper.explore(us, s, k, jnp.zeros((), jnp.int32)))(keys)
+    # one compiled program (compile time dominates) instead of op-by-op vmapped dispatch
+    explore = jax.jit(jax.vmap(lambda k: algo.upper.explore(us, s, k, jnp.zeros((), jnp.int32))))
+    (x, y), _ = explore(keys)
     assert y is None
     counts = np.array([(np.asarray(x) == v).sum() for v in range(-3, 4)])
     assert counts.sum() == x.size and np.all(np.abs(counts / x.size - 1 / 7) < 0.02), counts
