@@ -47,6 +47,10 @@ SETTINGS = Settings(
         "warmup": 32,
         "checkpoint_every": 1,
         "updates_per_step": 1,
+        # the value quick mode gives the QMIX learners of a 48-episode cell, set for every cell:
+        # then the stand-ins of one task compile one program (the MAPPO stand-in, which would
+        # get no such key, loads Table II's Bi-CL program instead of compiling its own)
+        "qmix.eps_decay_episodes": 24,
     },
     overrides={"max_steps": 15},
 )
