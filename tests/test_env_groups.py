@@ -122,11 +122,19 @@ def test_bench_group_refuses_bad_input(argv, capsys):
 # ---- a group through the runner: bicl train --env 'graph/dense_3_5/1[01]' ----------------
 
 GROUP = "graph/dense_3_5/1[01]"  # graphs 10 and 11
+#: the settings ``bicl reproduce table2`` gives an 8-episode quick cell with ``TABLE2_CONFIG``
+#: (QMIX's epsilon over half the run, the library's networks): a dense_3_5 group of 2 graphs x
+#: 2 seeds then compiles to the same programs here, in Table II's cells and in the baseline
+#: group below (the graphs are data), so the persistent cache compiles each once
 GROUP_CONFIG = {
     "n_envs": 2, "eval_every": 4, "eval_episodes": 2, "batch_size": 16, "buffer_size": 256,
-    "warmup": 16, "updates_per_step": 1, "checkpoint_every": 1, "qmix.hidden": [16, 16],
-    "qmix.mixer_embed": 8, "imitation.hidden": [16, 16],
+    "warmup": 16, "updates_per_step": 1, "checkpoint_every": 1, "qmix.eps_decay_episodes": 4,
 }  # fmt: skip
+TABLE2_CONFIG = {
+    k: v
+    for k, v in GROUP_CONFIG.items()
+    if k not in ("checkpoint_every", "qmix.eps_decay_episodes")
+}
 
 
 def _rows(path):
@@ -224,10 +232,8 @@ def test_table2_cells_are_served_by_their_configurations_group(tmp_path):
     from bicl.reproduce import Settings, reproduce
 
     settings = Settings(
-        quick=True, episodes=16, graphs=2, graph_configs=("dense_3_5",),
-        config={"eval_episodes": 2, "batch_size": 16, "buffer_size": 256, "warmup": 16,
-                "updates_per_step": 1, "eval_every": 8, "n_envs": 2},
-    )  # fmt: skip
+        quick=True, episodes=8, graphs=2, graph_configs=("dense_3_5",), config=TABLE2_CONFIG
+    )
     out = tmp_path / "out"
     reproduce("table2", out, settings, progress=False, extras=False, command="pytest")
     dirs = sorted(p.name for p in (out / "table2").iterdir() if p.is_dir())
@@ -271,9 +277,9 @@ def test_baseline_group_trains_and_evaluates_from_the_command_line(tmp_path, cap
     from bicl.cli import main
 
     out = tmp_path / "qmix"
-    config = {k: v for k, v in GROUP_CONFIG.items() if not k.startswith("imitation")}
-    sets = [f"--config={k}={json.dumps(v)}" for k, v in config.items()]
-    argv = ["train", "--env", GROUP, "--algo", "qmix", "--seeds", "1", "--episodes", "4"]
+    sets = [f"--config={k}={json.dumps(v)}" for k, v in GROUP_CONFIG.items()]
+    # 2 seeds: the shapes of Table II's QMIX group above, whose programs this run loads
+    argv = ["train", "--env", GROUP, "--algo", "qmix", "--seeds", "2", "--episodes", "4"]
     assert main([*argv, *sets, "--out", str(out), "--no-progress"]) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert "c" not in summary and [e["env"] for e in summary["per_c"]] == [
