@@ -160,15 +160,16 @@ def test_bench_env_graph_cli_json(capsys):
 
 
 def test_bench_env_reference_is_the_tasks_capability():
-    """``make_reference`` asks the task (``Environment.reference_env``), not its type: the
-    route and graph tasks give theirs, a task without one (the corridor example) is refused."""
+    """``make_reference`` asks the task (its ``reference_env`` method) or, for a built-in task,
+    its class: the route and graph tasks give theirs, a task without one (the corridor example)
+    is refused."""
     import pathlib
 
     assert type(make_reference(bicl.make("route/N3_M3"), seed=1)) is NumpyRouteEnv
     assert type(make_reference(bicl.make("graph/dense_3_5/0"))) is NumpyGraphEnv
     corridor = pathlib.Path(__file__).resolve().parents[1] / "examples" / "shield_corridor.py"
     env = bicl.make(f"{corridor}:make_corridor")
-    assert env.reference_env() is None
+    assert not hasattr(env, "reference_env")
     with pytest.raises(BiclError, match="no Python/NumPy reference"):
         make_reference(env)
     with pytest.raises(BiclError, match="no Python/NumPy reference"):

@@ -11,7 +11,7 @@ the optimality gap that the observation model costs (`docs/quality.md`, "What th
 costs"); the rest is the learner's.
 
 :func:`best_executable` finds it by depth-first branch and bound over plans, on the exact
-optimum's action set (``Environment.exact_space``; route: integer velocities, so there it is the
+optimum's action set (``ExactSolvable``; route: integer velocities, so there it is the
 best executable plan over that lattice):
 
 * a node is a joint state with robot identities, the return so far and, per robot, what its
@@ -47,7 +47,7 @@ import numpy as np
 from bicl.analysis.optimum import optimum_with_values
 from bicl.errors import InvalidParamError
 from bicl.rl.features import guard_inputs
-from bicl.tasks.protocol import Environment, step
+from bicl.tasks.protocol import Environment, exact_guard_env, exact_space, step
 
 __all__ = ["ExecutableResult", "best_executable"]
 
@@ -145,8 +145,8 @@ def best_executable(
         raise InvalidParamError(f"max_nodes must be >= 1, got {max_nodes}")
     t0 = time.perf_counter()
     opt, tables = optimum_with_values(env, **limits) if solved is None else solved
-    space = env.exact_space()
-    senv = env.exact_guard_env()
+    space = exact_space(env)
+    senv = exact_guard_env(env)
     n, horizon = env.n_robots, env.max_steps
     d = space.move_cand.shape[1]
     k = min(senv.guard_options_bound, senv.n_guards)

@@ -4,7 +4,7 @@ The imitation policy ``eta^i`` chooses robot ``i``'s guard from its observation 
 itself and the robots it observes (``Imitation.inputs``). Its target is the lower level's guard
 ``y*_i(s, x)``, which depends on the whole team. What ``eta^i`` cannot see, it cannot match.
 
-The measurement works on the task's exact lattice (``Environment.exact_space``: per-robot local
+The measurement works on the task's exact lattice (``ExactSolvable``: per-robot local
 states and moves, the same ones the exact optimum uses), so every quantity is a finite count:
 
 1. **anchors**: the joint states and moves along the exact optimum's plan and along episodes of a
@@ -35,7 +35,7 @@ from bicl.analysis.optimum import as_rollout
 from bicl.learners.imitation import Imitation, ImitationConfig
 from bicl.rl.evaluation import rollout
 from bicl.solvers.lower_level import solve_guards
-from bicl.tasks.protocol import Environment, ExactSpace
+from bicl.tasks.protocol import Environment, ExactSpace, exact_space
 
 __all__ = ["ImitationBound", "imitation_bound", "observed_teammates"]
 
@@ -122,7 +122,7 @@ def imitation_bound(
         key: randomness of the episodes and completions.
     """
     key = jax.random.PRNGKey(0) if key is None else key
-    space = env.exact_space()
+    space = exact_space(env)
     if space is None:
         raise ValueError(f"{type(env).__name__} has no exact space to measure on")
     k_team, k_draw, k_fit = jax.random.split(key, 3)

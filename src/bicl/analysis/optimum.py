@@ -65,7 +65,7 @@ from bicl.analysis.optimum_space import (
 from bicl.errors import InvalidParamError, TooLargeError
 from bicl.rl.evaluation import Rollout
 from bicl.solvers.lower_level import solve_guards
-from bicl.tasks.protocol import Environment
+from bicl.tasks.protocol import Environment, dynamics_only, exact_guard_env, guard_value_bound
 
 #: default limits, sized so the largest instance allowed runs in a few minutes on two CPU cores
 MAX_STATES = 2_000_000
@@ -223,7 +223,7 @@ def _solve(
 
     # pass 1: each pair's largest per-robot count of (relevant) feasible guards, so the exact
     # enumeration runs at k^n for the pair's own k instead of the task-wide bound K^n
-    senv = env.exact_guard_env()
+    senv = exact_guard_env(env)
     k_bound = min(senv.guard_options_bound, senv.n_guards)
     # (small instances skip it: one compilation is cheaper than the pass)
     per_k = hasattr(getattr(senv, "params", None), "guard_bound")
@@ -231,7 +231,7 @@ def _solve(
     # a task's cheap bound on the guards' value (graph): pass 1 then also gives every pair its
     # successor and bounded reward, and the enumeration runs only where a backup needs it
     x0 = jnp.asarray(space.move_cand[idx0, 0])
-    lazy = per_k and senv.guard_value_bound(space.make_state(jnp.asarray(idx0)), x0) is not None
+    lazy = per_k and guard_value_bound(senv, space.make_state(jnp.asarray(idx0)), x0) is not None
 
     def successor(s, x):
         s_next = env.transition(s, x)
@@ -243,7 +243,7 @@ def _solve(
         k = jnp.max(jnp.sum(senv.guard_mask(s, x), axis=1))
         if not lazy:
             return k
-        bound, exact = senv.guard_value_bound(s, x)
+        bound, exact = guard_value_bound(senv, s, x)
         s_next, nidx = successor(s, x)
         return k, bound + env.goal_bonus(s, s_next), exact, nidx
 
@@ -459,11 +459,11 @@ _DIGEST_MODULES = {
 def params_digest(env: Environment) -> str:
     """SHA-256 of the environment's type, structure and parameter bytes: the table's key, so an
     instance changed by any override never picks up another instance's optimum. Parameters that
-    only change what robots observe are left out (``Environment.dynamics_only``): the
+    only change what robots observe are left out (``dynamics_only``): the
     centralised optimum does not depend on them."""
     import hashlib
 
-    kind, tree, *leaves = _env_key(env.dynamics_only())
+    kind, tree, *leaves = _env_key(dynamics_only(env))
     module = _DIGEST_MODULES.get(kind.__module__, kind.__module__)
     h = hashlib.sha256(f"{module}.{kind.__qualname__}|{tree}".encode())
     for leaf in leaves:
@@ -557,7 +557,7 @@ def optimum_return(env: Environment, **limits: int) -> float | None:
     known = known_optimum(env)
     if known is not None:
         return known
-    key = (_env_key(env.dynamics_only()), tuple(sorted(limits.items())))
+    key = (_env_key(dynamics_only(env)), tuple(sorted(limits.items())))
     if key not in _VALUE_CACHE:
         try:
             _VALUE_CACHE[key] = exact_optimum(env, **limits).team_return

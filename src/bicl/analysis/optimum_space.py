@@ -14,14 +14,14 @@ import numpy as np
 
 from bicl.errors import InvalidParamError
 from bicl.solvers.lower_level import solve_guards
-from bicl.tasks.protocol import Environment, ExactSpace, step
+from bicl.tasks.protocol import Environment, ExactSpace, exact_space, step
 
 # --------------------------------------------------------------------------------------------
 # per-task discretisation (the task's own ``exact_space``)
 
 
 def space_for(env: Environment) -> ExactSpace:
-    space = env.exact_space()
+    space = exact_space(env)
     if space is None:
         raise InvalidParamError(
             f"no exact optimum for {type(env).__name__}: the task defines no exact_space()"

@@ -29,7 +29,7 @@ import jax.numpy as jnp
 
 from bicl.analysis.optimum import optimum_return
 from bicl.rl.evaluation import Policy, rollout
-from bicl.tasks.protocol import ContinuousMoves, Environment
+from bicl.tasks.protocol import ContinuousMoves, Environment, naive_options
 
 
 def greedy_guards(env: Environment, state: Any, x: jax.Array) -> jax.Array:
@@ -83,7 +83,7 @@ def _naive_returns(env: Environment, episode_keys: jax.Array) -> jax.Array:
 
         return rollout_return(env, policy, k)
 
-    options = jnp.arange(env.n_naive_options, dtype=jnp.int32)
+    options = jnp.arange(naive_options(env), dtype=jnp.int32)
     per_option = jax.vmap(lambda o: jax.vmap(lambda k: one(o, k))(episode_keys))
     return per_option(options)
 
@@ -126,7 +126,7 @@ def reference(
     """Reference returns of ``env``: ``naive``, ``naive_option``, ``random`` and ``optimum``.
 
     ``naive`` and ``naive_option`` are ``None`` when the task defines no naive team
-    (``env.has_naive_team`` is False); the random team exists for every task.
+    (no :class:`bicl.tasks.protocol.NaiveTeam`); the random team exists for every task.
 
     The random team is averaged over ``episodes`` episodes; the naive team over the same number
     of resets per variant (identical episodes when the reset is deterministic). ``optimum`` is
@@ -136,7 +136,7 @@ def reference(
 
     k_naive, k_random = jax.random.split(key)
     naive, option = None, None
-    if env.has_naive_team:
+    if naive_options(env):
         naive, option = naive_team_return(env, k_naive, episodes)
     return {
         "naive": naive,

@@ -5,7 +5,7 @@ The JAX side goes through the protocol only (``bicl.step``, ``observe``, ``reset
 vmapped over a batch of environments, auto-resetting finished episodes. The reference side is
 what a Gymnasium user would write for the task: one environment object, Python loops over robots
 (and adversaries or edges), stepped in a Python loop with ``reset()`` when an episode ends. The
-reference is the environment's own optional capability ``reference_env()`` (`docs/protocol.md`):
+reference is the task's optional capability ``NumpyReference`` (`docs/protocol.md`):
 :class:`~bicl.tasks.route.reference.NumpyRouteEnv` for the route task,
 :class:`~bicl.tasks.graph.reference.NumpyGraphEnv`
 for the graph task. Both sides compute the reward, the next state and every
@@ -28,16 +28,43 @@ import jax.numpy as jnp
 import numpy as np
 
 from bicl.errors import BiclError
-from bicl.tasks.protocol import ContinuousMoves, Environment, episode_over, step
+from bicl.tasks.graph.env import GraphEnv, RelevantGuardsGraph
+from bicl.tasks.graph.reference import NumpyGraphEnv
+from bicl.tasks.protocol import (
+    ContinuousMoves,
+    Environment,
+    NumpyReference,
+    episode_over,
+    step,
+)
+from bicl.tasks.route.env import RouteEnv
+from bicl.tasks.route.reference import NumpyRouteEnv
+
+#: the built-in tasks' references, by task class (their env modules do not import them); a
+#: subclass gets its nearest base class's. None: the reference steps another task (the plain
+#: graph task's guards differ from ``RelevantGuardsGraph``'s)
+BUILTIN_REFERENCES = {RelevantGuardsGraph: None, GraphEnv: NumpyGraphEnv, RouteEnv: NumpyRouteEnv}
+
+
+def reference_env(env: Environment, seed: int = 0) -> Any | None:
+    """The plain Python/NumPy Gymnasium reference of ``env``'s task (its
+    :class:`~bicl.tasks.protocol.NumpyReference` method, else a built-in task's), or None."""
+    if isinstance(env, NumpyReference):
+        return env.reference_env(seed=seed)
+    for cls in type(env).__mro__:
+        if cls in BUILTIN_REFERENCES:
+            ref = BUILTIN_REFERENCES[cls]
+            return None if ref is None else ref(env, seed=seed)
+    return None
 
 
 def make_reference(env: Environment, seed: int = 0) -> Any:
-    """The plain Python/NumPy Gymnasium reference of ``env``'s task (its ``reference_env``)."""
-    ref = env.reference_env(seed=seed) if isinstance(env, Environment) else None
+    """:func:`reference_env`, or a :class:`BiclError` when the task has none."""
+    ref = reference_env(env, seed=seed) if isinstance(env, Environment) else None
     if ref is None:
         raise BiclError(
             f"bench env: no Python/NumPy reference for {type(env).__name__} (a task provides "
-            "one through Environment.reference_env; the route and graph tasks do)"
+            "one with a reference_env method, docs/protocol.md; the route and graph tasks do)"
         )
     return ref
 

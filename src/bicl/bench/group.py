@@ -13,6 +13,7 @@ import time
 from bicl.algos.base import HParams
 from bicl.bench.train import timed_training
 from bicl.rl.trainer import stack_envs
+from bicl.tasks.protocol import padded_to
 from bicl.tasks.registry import make
 
 
@@ -26,7 +27,7 @@ def bench_group(
     hp = HParams(c=10.0)
     t0 = time.perf_counter()
     stacked = stack_envs([e for e in envs for _ in range(seeds)])
-    template = envs[0].padded_to(envs)
+    template = padded_to(envs[0], envs)
     # every graph's runs get the seeds it gets alone
     _, _, g_compile, g_train, g_metrics = timed_training(
         template, [hp] * (graphs * seeds), episodes, eval_every, envs=stacked, repeat_keys=graphs

@@ -19,7 +19,7 @@ import numpy as np
 from bicl.analysis.reference import random_moves
 from bicl.errors import BiclError, TooLargeError
 from bicl.solvers.lower_level import solve_guards
-from bicl.tasks.protocol import Environment, step
+from bicl.tasks.protocol import Environment, naive_options, step
 
 #: largest ``Y^n`` the plain-enumeration reference is run on
 MAX_ENUMERATION = 1 << 16
@@ -52,7 +52,7 @@ def sample_states(env: Environment, key: jax.Array, batch: int):
     rest moves uniformly at random, so the states cover the whole task.
     """
     try:
-        n_options = env.n_naive_options
+        n_options = naive_options(env)
     except NotImplementedError:
         n_options = 0
 

@@ -8,6 +8,7 @@ from bicl.analysis import optimum as opt
 from bicl.analysis.observability import imitation_bound, observed_teammates
 from bicl.commands.common import add_set_argument, console, make_env_from_args
 from bicl.errors import BiclError, TooLargeError
+from bicl.tasks.protocol import exact_space
 
 #: the exact solve's limits here (route/N4_M4, 9.4 M pairs, fits; N5_M4 does not)
 OPTIMUM_LIMITS = {"max_pairs": 10_000_000}
@@ -74,8 +75,8 @@ def run(args) -> int:
         if value < low:
             raise BiclError(f"{flag} must be >= {low}, got {value}")
     env = make_env_from_args(args.env, args.sets)
-    if env.exact_space() is None:
-        raise BiclError(f"{args.env} has no exact space (Environment.exact_space) to measure on")
+    if exact_space(env) is None:
+        raise BiclError(f"{args.env} has no exact space (ExactSolvable: exact_space) to measure on")
     out = {
         "env": args.env,
         "sets": args.sets,

@@ -17,7 +17,7 @@ from bicl.experiments import report
 from bicl.experiments.config import Plan, describe_run
 from bicl.experiments.loop import Programs
 from bicl.experiments.rundir import atomic_write_json, metric_rows
-from bicl.tasks.protocol import Environment
+from bicl.tasks.protocol import Environment, ExactSolvable, naive_options
 
 
 @dataclasses.dataclass(frozen=True)
@@ -105,7 +105,7 @@ def _plots(plan: Plan, progs: Programs, out: Path, runs: Any, history: list[dict
     title = f"decentralised execution of {what}: return {float(ro.ret):.2f}"
     execution = out / "plots" / "execution.png"
     # run 0 trains on the group's first member: drawn on that graph as it is (unpadded)
-    heading = plan.envs[0][1].plot_execution(ro, execution, title)
+    heading = plots.plot_execution(plan.envs[0][1], ro, execution, title)
     if heading is not None:
         drawn[heading] = f"plots/{execution.name}"
     return drawn, heading is not None
@@ -132,8 +132,8 @@ def finish(
     summary["absent"] = [
         what
         for what, missing in (
-            ("naive team (n_naive_options)", not plan.env.has_naive_team),
-            ("exact optimum (exact_space)", type(plan.env).exact_space is Environment.exact_space),
+            ("naive team (n_naive_options)", not naive_options(plan.env)),
+            ("exact optimum (exact_space)", not isinstance(plan.env, ExactSolvable)),
             ("execution plot (plot_execution)", not executed),
         )
         if missing

@@ -30,7 +30,7 @@ from bicl.algos.base import Algorithm, HParams, TrainConfig, get_algorithm
 from bicl.errors import BiclError
 from bicl.experiments.rundir import RUN_FORMAT, to_jsonable
 from bicl.rl.trainer import stack_envs, stack_hparams
-from bicl.tasks.protocol import Environment
+from bicl.tasks.protocol import Environment, padded_to
 from bicl.tasks.registry import canonical_name, expand, is_pattern, make
 from bicl.version import __version__
 
@@ -385,7 +385,7 @@ def resolve(
     members = tuple(make(name, **overrides) for name in member_names)
     if members:
         stack_envs(list(members))  # a one-line BiclError if they cannot share a program
-        env_obj = members[0].padded_to(members)
+        env_obj = padded_to(members[0], members)
     else:
         env_obj = make(env, **overrides)
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from bicl.analysis.optimum import OptimumResult, as_rollout
+from bicl.experiments.plots import plot_execution
 from bicl.tasks.protocol import Environment
 
 
@@ -24,5 +25,5 @@ def plot_optimum(
         f"exact optimum ({result.action_set}): return {result.team_return:.2f}, "
         f"{result.steps} steps"
     )
-    drawn = env.plot_execution(as_rollout(env, result), path, title)
+    drawn = plot_execution(env, as_rollout(env, result), path, title)
     return None if drawn is None else Path(path)

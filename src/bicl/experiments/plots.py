@@ -16,6 +16,31 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from bicl.tasks.draw import save_figure  # noqa: E402
+from bicl.tasks.graph import draw as graph_draw  # noqa: E402
+from bicl.tasks.graph.env import GraphEnv  # noqa: E402
+from bicl.tasks.protocol import Drawable, Environment  # noqa: E402
+from bicl.tasks.route import draw as route_draw  # noqa: E402
+from bicl.tasks.route.env import RouteEnv  # noqa: E402
+
+# --------------------------------------------------------------------------------------------
+# a task's drawing of one episode
+
+#: the built-in tasks' drawings, by task class (their env modules do not import drawing); a
+#: subclass gets its nearest base class's
+BUILTIN_DRAWINGS = {RouteEnv: route_draw.plot_execution, GraphEnv: graph_draw.plot_execution}
+
+
+def plot_execution(env: Environment, rollout, path: str | Path, title: str) -> str | None:
+    """Draw one decentralised episode of ``env`` to ``path`` with the task's own drawing (its
+    :class:`~bicl.tasks.protocol.Drawable` method, else a built-in task's ``draw`` module);
+    the report's heading for it, or None when the task draws nothing."""
+    if isinstance(env, Drawable):
+        return env.plot_execution(rollout, path, title)
+    for cls in type(env).__mro__:
+        if cls in BUILTIN_DRAWINGS:
+            return BUILTIN_DRAWINGS[cls](env, rollout, path, title)
+    return None
+
 
 # --------------------------------------------------------------------------------------------
 # training plots (run directories of ``bicl train``)

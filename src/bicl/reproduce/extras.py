@@ -16,7 +16,7 @@ from typing import Any
 
 from bicl.analysis.optimum import optimum_return
 from bicl.analysis.reference import naive_team_return, random_team_return
-from bicl.analysis.throughput import bench_env
+from bicl.analysis.throughput import bench_env, reference_env
 from bicl.experiments.rundir import atomic_write_json
 from bicl.experiments.runner import env_summary
 from bicl.reproduce.experiments import Cell
@@ -73,7 +73,7 @@ def compute_extras(cells: Sequence[Cell], out: Path) -> dict:
         entry["naive"] = naive_team_return(env, key, 30)[0]
         entry["random"] = random_team_return(env, key, 30)
         group = cell.meta.get("bench_group", cell.env) + name[len(cell.env) :]  # + overrides
-        if group not in benched and env.reference_env() is not None:
+        if group not in benched and reference_env(env) is not None:
             b = bench_env(env, batch=256, steps=100, reps=3, ref_time=0.2)
             entry["jax_steps_per_s"] = b["jax_steps_per_s"]
             entry["reference_steps_per_s"] = b["reference_steps_per_s"]

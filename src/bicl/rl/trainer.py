@@ -21,6 +21,7 @@ from jax.sharding import PartitionSpec as P
 from bicl.errors import BiclError
 from bicl.rl.algorithm import Algorithm, HParams
 from bicl.rl.evaluation import evaluate
+from bicl.tasks.protocol import padded_to
 
 
 @struct.dataclass
@@ -39,7 +40,7 @@ def stack_envs(envs: list) -> Any:
     trains on its own instance (graph instances as data, ``docs/training.md``). Each is first
     brought to the group's common shapes by the task's ``padded_to``; they must then agree in
     every static field and array shape, else a :class:`BiclError` names the difference."""
-    padded = [e.padded_to(envs) for e in envs]
+    padded = [padded_to(e, envs) for e in envs]
     first = jax.tree.structure(padded[0])
     for i, e in enumerate(padded[1:], 1):
         if jax.tree.structure(e) != first:

@@ -3,7 +3,9 @@
 An environment is an immutable pytree (``flax.struct.PyTreeNode``) holding its ``params``; all of
 its methods are pure functions of a pytree ``state`` and can be jitted and vmapped. Bi-CL, every
 baseline, the exact solvers, the evaluator and the adapters speak only to this interface, so a new
-task is one file that subclasses :class:`Environment` and implements the abstract methods.
+task is one file that subclasses :class:`Environment` and implements the abstract methods; the
+optional capabilities (:class:`NaiveTeam`, :class:`ExactSolvable`, :class:`Drawable`,
+:class:`NumpyReference`, :class:`Paddable`) are small protocols of their own.
 
 Conventions (``n`` robots, ``Y`` guard options, ``X`` discrete moves):
 
@@ -21,7 +23,7 @@ from __future__ import annotations
 import abc
 import dataclasses
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 import jax
 import jax.numpy as jnp
@@ -47,7 +49,7 @@ class DiscreteMoves:
 @dataclasses.dataclass(frozen=True)
 class ExactSpace:
     """A task's per-robot local states and moves, as the exact optimum's dynamic programme sees
-    them (``Environment.exact_space``).
+    them (:class:`ExactSolvable`).
 
     ``move_cand[v, k]`` is move slot ``k`` of a robot in local state ``v`` and ``move_ok[v, k]``
     whether it exists (slot 0 always does). ``make_state`` (int[n] local indices -> env state)
@@ -181,73 +183,6 @@ class Environment(struct.PyTreeNode, abc.ABC):
     def state_vector(self, state: Any) -> jax.Array:
         """float[state_dim]: the global state for centralised training."""
 
-    # ---- optional capabilities ----------
-    # A task without one still trains, evaluates and reports: the runner, the report and the
-    # CLI check these members and say what is absent (``docs/protocol.md``).
-
-    @property
-    def n_naive_options(self) -> int:
-        """How many variants of the naive reference team exist (e.g. constant-speed levels);
-        0 (the default) means the task defines no naive team."""
-        return 0
-
-    @property
-    def has_naive_team(self) -> bool:
-        """Whether the naive reference team (``naive_moves``) exists."""
-        return self.n_naive_options > 0
-
-    def naive_moves(self, state: Any, option: jax.Array) -> jax.Array:
-        """Moves of the naive team's variant ``option`` (its guards are chosen greedily)."""
-        raise NotImplementedError(f"{type(self).__name__} defines no naive reference team")
-
-    def exact_space(self) -> ExactSpace | None:
-        """The per-robot local states and moves over which ``bicl.exact_optimum`` runs its
-        backward induction, or None (the default): the task has no exact optimum."""
-        return None
-
-    def exact_guard_env(self) -> Environment:
-        """An environment with the same optimal guard values whose guard enumeration is
-        smaller (guards that cannot change ``utility`` dropped); the exact optimum solves the
-        lower level on it. Default: the task itself."""
-        return self
-
-    def guard_value_bound(self, state: Any, x: jax.Array) -> tuple[jax.Array, jax.Array] | None:
-        """``(bound, exact)``: a cheap upper bound on ``max_y utility(state, x, y)`` and whether
-        it is that maximum, or None (the default): no bound. With one, the exact optimum runs
-        the exact guard enumeration only for the pairs whose bound could still decide a
-        backup (``docs/optimum.md``). Traceable (jit, vmap)."""
-        del state, x
-        return None
-
-    def plot_execution(self, rollout: Any, path: Any, title: str) -> str | None:
-        """Draw one decentralised episode (an ``evaluation.Rollout``) to the image ``path``
-        and return the report's heading for it, or None (the default): no drawing."""
-        return None
-
-    def dynamics_only(self) -> Environment:
-        """The same instance with every parameter that only changes what robots observe set
-        to one fixed value. Observations do not enter the centralised optimum, so instances
-        that differ only in them share one entry of the shipped optima table
-        (``bicl.analysis.optimum.params_digest``). Default: the task itself (every parameter
-        counts)."""
-        return self
-
-    def padded_to(self, group: Sequence[Environment]) -> Environment:
-        """This instance brought to the common array shapes of ``group`` (instances of the same
-        task, this one among them) without changing its dynamics or rewards, so the group's
-        runs can share one program (``docs/training.md``). Default: unchanged, so a group
-        shares a program only when its instances already agree in every shape."""
-        del group
-        return self
-
-    def reference_env(self, seed: int = 0) -> Any | None:
-        """The same task as a plain Python/NumPy Gymnasium env (one environment, Python loops
-        over robots), the reference side of ``bicl bench env`` (`docs/protocol.md`): its
-        ``reset()`` and ``step((moves, guards))`` follow the Gymnasium API and its
-        ``random_action(rng)`` draws actions as the benchmark's batched side does; or None (the
-        default): no reference, so no env benchmark."""
-        return None
-
     def potential(self, state: Any) -> jax.Array:
         """Shaping potential ``phi(s)`` of a non-terminal state (default 0: no shaping); the
         training signal only, through :func:`shaping`. Make it 0 at the goal (e.g. minus the
@@ -255,6 +190,114 @@ class Environment(struct.PyTreeNode, abc.ABC):
         zeroes gives the arrival step a large negative reward, which left early Bi-CL runs on
         the route stuck (`docs/quality.md`)."""
         return jnp.zeros((), jnp.float32)
+
+
+# ---- optional capabilities ----------
+# Each is a small protocol of its own. A task has one by defining its members (no base class
+# needed: ``isinstance(env, NaiveTeam)`` checks them); without one it still trains, evaluates
+# and reports, and the runner, the report and the CLI say what is absent (``docs/protocol.md``).
+
+
+@runtime_checkable
+class NaiveTeam(Protocol):
+    """A naive reference team (``bicl reference``): ``n_naive_options`` variants (e.g.
+    constant-speed levels), each moving by ``naive_moves``; its guards are chosen greedily."""
+
+    @property
+    def n_naive_options(self) -> int:
+        """How many variants of the naive team exist (at least 1)."""
+        ...
+
+    def naive_moves(self, state: Any, option: jax.Array) -> jax.Array:
+        """Moves of the naive team's variant ``option``."""
+        ...
+
+
+@runtime_checkable
+class ExactSolvable(Protocol):
+    """A finite lattice of per-robot local states and moves over which
+    ``bicl.exact_optimum`` runs its backward induction (``docs/optimum.md``).
+
+    Three optional members refine it, each with a default (:func:`exact_guard_env`,
+    :func:`guard_value_bound`, :func:`dynamics_only`): ``exact_guard_env()``, an environment
+    with the same optimal guard values and a smaller guard enumeration; ``guard_value_bound(
+    state, x)``, a cheap upper bound on the best guards' utility and whether it is exact;
+    ``dynamics_only()``, the instance with every observation-only parameter fixed (instances
+    that differ only in those share one entry of the shipped optima table)."""
+
+    def exact_space(self) -> ExactSpace:
+        """The lattice (:class:`ExactSpace`)."""
+        ...
+
+
+@runtime_checkable
+class Drawable(Protocol):
+    """Draws one decentralised episode for the report. The built-in tasks keep their drawing
+    in ``bicl.tasks.<task>.draw``, which the experiments layer finds by type."""
+
+    def plot_execution(self, rollout: Any, path: Any, title: str) -> str | None:
+        """Draw ``rollout`` (a ``bicl.rl.evaluation.Rollout``) to the image ``path``; return
+        the report's heading for it (None: nothing drawn)."""
+        ...
+
+
+@runtime_checkable
+class NumpyReference(Protocol):
+    """The same task as a plain Python/NumPy Gymnasium env, the reference side of ``bicl
+    bench env``. The built-in tasks keep theirs in ``bicl.tasks.<task>.reference``."""
+
+    def reference_env(self, seed: int = 0) -> Any | None:
+        """One environment whose ``reset()`` and ``step((moves, guards))`` follow the
+        Gymnasium API and whose ``random_action(rng)`` draws actions as the benchmark's
+        batched side does (None: no reference)."""
+        ...
+
+
+@runtime_checkable
+class Paddable(Protocol):
+    """Instances of one task brought to common array shapes, so a group's runs share one
+    program (``docs/training.md``); without it a group shares a program only when its
+    instances already agree in every shape."""
+
+    def padded_to(self, group: Sequence[Environment]) -> Environment:
+        """This instance at the common shapes of ``group`` (this one among them), with the
+        same dynamics and rewards."""
+        ...
+
+
+def naive_options(env: Environment) -> int:
+    """How many naive-team variants ``env`` has (0: no naive team)."""
+    return env.n_naive_options if isinstance(env, NaiveTeam) else 0
+
+
+def exact_space(env: Environment) -> ExactSpace | None:
+    """``env``'s exact lattice, or None: the task has no exact optimum."""
+    return env.exact_space() if isinstance(env, ExactSolvable) else None
+
+
+def exact_guard_env(env: Environment) -> Environment:
+    """The environment the exact optimum solves the lower level on (default ``env``)."""
+    own = getattr(env, "exact_guard_env", None)
+    return own() if own is not None else env
+
+
+def guard_value_bound(env: Environment, state: Any, x: jax.Array):
+    """``env``'s ``(bound, exact)`` on the best guards' utility, or None (no bound).
+    Traceable (jit, vmap)."""
+    own = getattr(env, "guard_value_bound", None)
+    return own(state, x) if own is not None else None
+
+
+def dynamics_only(env: Environment) -> Environment:
+    """``env`` with its observation-only parameters fixed (default: ``env``, every parameter
+    counts)."""
+    own = getattr(env, "dynamics_only", None)
+    return own() if own is not None else env
+
+
+def padded_to(env: Environment, group: Sequence[Environment]) -> Environment:
+    """``env`` at the group's common shapes (unchanged without :class:`Paddable`)."""
+    return env.padded_to(group) if isinstance(env, Paddable) else env
 
 
 @struct.dataclass

@@ -101,28 +101,6 @@ def _load_builtin() -> None:
         importlib.import_module(module)
 
 
-# Optional capabilities the built-in tasks keep in modules of their own, which their env modules
-# do not import (drawing needs matplotlib, the NumPy references gymnasium, and both build on the
-# env): capability -> family -> "module:function", called as ``function(env, ...)``.
-_CAPABILITIES: dict[str, dict[str, str]] = {
-    "plot_execution": {
-        "route": "bicl.tasks.route.draw:plot_execution",
-        "graph": "bicl.tasks.graph.draw:plot_execution",
-    },
-    "reference_env": {
-        "route": "bicl.tasks.route.reference:NumpyRouteEnv",
-        "graph": "bicl.tasks.graph.reference:NumpyGraphEnv",
-    },
-}
-
-
-def capability(family: str, name: str) -> Callable[..., Any]:
-    """The built-in task ``family``'s implementation of the optional capability ``name``
-    (``plot_execution``, ``reference_env``), imported on first use."""
-    module, _, attr = _CAPABILITIES[name][family].partition(":")
-    return getattr(importlib.import_module(module), attr)
-
-
 # ---- user tasks: ``file.py:factory`` or ``module:factory`` ----------
 _USER_MODULES: dict[str, Any] = {}
 

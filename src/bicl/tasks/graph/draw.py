@@ -198,6 +198,7 @@ def plot_graph_execution(
 
 
 def plot_execution(env: GraphEnv, rollout, path, title: str) -> str:
-    """``GraphEnv.plot_execution``: the robots on the graph, step by step."""
+    """The graph task's drawing of one episode (Drawable): the robots on the graph, step
+    by step."""
     plot_graph_execution(env, rollout, path, title=title)
     return "Decentralised graph execution"

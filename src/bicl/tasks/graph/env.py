@@ -36,7 +36,6 @@ from flax import struct
 
 from bicl.errors import InvalidParamError
 from bicl.tasks.protocol import DiscreteMoves, Environment, ExactSpace
-from bicl.tasks.registry import capability
 
 
 class GraphFormatError(InvalidParamError):
@@ -322,15 +321,6 @@ class GraphEnv(Environment):
         inf = jnp.asarray(jnp.inf, self.params.sensing_hops.dtype)
         return self.replace(params=self.params.replace(sensing_hops=inf, comm_graph=None))
 
-    def plot_execution(self, rollout, path, title: str) -> str:
-        """The robots on the graph, step by step (``bicl.tasks.graph.draw``)."""
-        return capability("graph", "plot_execution")(self, rollout, path, title)
-
-    def reference_env(self, seed: int = 0):
-        """:class:`bicl.tasks.graph.reference.NumpyGraphEnv` built from this graph's
-        description (:func:`bicl.tasks.graph.spec.graph_to_dict`)."""
-        return capability("graph", "reference_env")(self, seed=seed)
-
 
 class RelevantGuardsGraph(GraphEnv):
     """The graph task with a guard feasible only on an edge another robot traverses this step.
@@ -350,7 +340,3 @@ class RelevantGuardsGraph(GraphEnv):
         on = edge[None, :] == jnp.arange(self.n_edges)[:, None]  # [E, n]: robot i traverses e
         others = jnp.sum(on, axis=1)[None, :] - on.T  # [k, E]: robots other than k on e
         return mask.at[:, 1:].set(mask[:, 1:] & (others > 0))
-
-    def reference_env(self, seed: int = 0):
-        """None: the NumPy reference steps the plain graph task, whose guards differ."""
-        return None

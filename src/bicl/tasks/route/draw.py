@@ -161,6 +161,7 @@ def plot_route_trajectory(
 
 
 def plot_execution(env: RouteEnv, rollout, path, title: str) -> str:
-    """``RouteEnv.plot_execution``: position against time, coloured by guard target."""
+    """The route task's drawing of one episode (Drawable): position against time, coloured
+    by guard target."""
     plot_route_trajectory(env, rollout, path, title=title)
     return "Decentralised route execution"

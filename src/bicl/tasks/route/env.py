@@ -27,7 +27,7 @@ from bicl.errors import InvalidParamError, UnknownEnvError
 from bicl.tasks.observation import comm_network, paper_neighbours, with_observation
 from bicl.tasks.params import INT32_MAX, flag, integer, matrix, number
 from bicl.tasks.protocol import ContinuousMoves, Environment, ExactSpace
-from bicl.tasks.registry import capability, register
+from bicl.tasks.registry import register
 
 
 @struct.dataclass
@@ -296,14 +296,6 @@ class RouteEnv(Environment):
         """Observation parameters cleared: the instance's key for its exact optimum."""
         params = self.params.replace(sensing_radius=math.inf, comm_graph=None, zone_features=False)
         return self.replace(params=params)
-
-    def plot_execution(self, rollout, path, title: str) -> str:
-        """Position against time, coloured by guard target (``bicl.tasks.route.draw``)."""
-        return capability("route", "plot_execution")(self, rollout, path, title)
-
-    def reference_env(self, seed: int = 0):
-        """:class:`bicl.tasks.route.reference.NumpyRouteEnv` over these parameters."""
-        return capability("route", "reference_env")(self, seed=seed)
 
 
 class DominantGuardsRoute(RouteEnv):

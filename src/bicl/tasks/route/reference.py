@@ -1,4 +1,4 @@
-"""The route task as a plain Python/NumPy Gymnasium env: ``RouteEnv.reference_env``, the
+"""The route task as a plain Python/NumPy Gymnasium env: the route task's NumpyReference, the
 reference side of ``bicl bench env`` (``bicl.analysis.throughput``)."""
 
 from __future__ import annotations
