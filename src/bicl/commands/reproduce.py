@@ -9,7 +9,7 @@
 Running the same command again skips finished cells and resumes interrupted ones. Exit codes:
 0 done; 1 a cell failed with an error (the rest ran; its traceback is in grid.json); 2 bad input
 (one line, nothing written); 3 a cell diverged (the rest ran, the report leaves it out); 130
-interrupted (the active cell was checkpointed; run the command again).
+interrupted by Ctrl-C, 143 by SIGTERM (the active cell was checkpointed; run the command again).
 """
 
 from __future__ import annotations
@@ -145,13 +145,13 @@ def run(args) -> int:
             sys.stderr.write(
                 f"bicl: {err.message}; run the same bicl reproduce command again to continue\n"
             )
-            return 130
+            return err.exit_code
         # the runner's own hint (bicl train --resume) would resume one cell, not the grid
         sys.stderr.write(
             f"bicl: {err.message.split(';')[0]}; checkpoint saved; run the same bicl reproduce "
             "command again to continue (finished cells are kept)\n"
         )
-        return 130
+        return err.exit_code
     finally:
         if backend is not None:
             backend.shutdown()

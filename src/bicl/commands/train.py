@@ -8,7 +8,8 @@
     bicl train --env route/N3_M3 --c 0 10 --out runs/n3 --backend ray [--address HEAD:6379]
 
 Exit codes: 0 done; 2 bad input (one line, nothing written); 3 training diverged (NaN/inf; the
-last good checkpoint is kept); 130 interrupted (a checkpoint was saved; resume it).
+last good checkpoint is kept); 130 interrupted by Ctrl-C, 143 by SIGTERM (a checkpoint was saved;
+resume it).
 """
 
 from __future__ import annotations
@@ -151,7 +152,7 @@ def run(args) -> int:
         return 3
     except TrainingInterrupted as err:
         sys.stderr.write(f"bicl: {err}\n")
-        return 130
+        return err.exit_code
     finally:
         if backend is not None:
             backend.shutdown()

@@ -10,9 +10,12 @@ same restored state, and checkpoints hold the run's PRNG keys.
 from __future__ import annotations
 
 import collections
+import contextlib
 import dataclasses
 import json
 import math
+import signal
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -35,22 +38,56 @@ class TrainingDiverged(BiclError):  # noqa: N818 (reads as an event, like Keyboa
 
 
 class TrainingInterrupted(KeyboardInterrupt):  # noqa: N818
-    """Ctrl-C during training: a checkpoint of the last completed chunk was saved.
-    ``str(err)`` says how to resume; ``bicl train`` exits with code 130."""
+    """Ctrl-C (SIGINT) or SIGTERM during training: a checkpoint of the last completed chunk was
+    saved. ``str(err)`` says how to resume; ``exit_code`` is what ``bicl train`` exits with:
+    130 after SIGINT, 143 after SIGTERM (128 + the signal's number, the shells' convention)."""
 
-    def __init__(self, message: str):
+    def __init__(self, message: str, exit_code: int = 130):
         super().__init__(message)
         self.message = message
+        self.exit_code = exit_code
 
     def __str__(self) -> str:
         return self.message
 
 
-def interrupted_before_start(out: Path) -> TrainingInterrupted:
+class Terminated(KeyboardInterrupt):  # noqa: N818
+    """SIGTERM seen by :func:`on_sigterm` (what SLURM, Kubernetes and Ray send before a kill):
+    handled as Ctrl-C is, with its own message and exit code."""
+
+
+def _raise_terminated(signum, frame):
+    # once: a second SIGTERM must not cut the checkpoint the first one asked for
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    raise Terminated()
+
+
+@contextlib.contextmanager
+def on_sigterm():
+    """Within the block, SIGTERM raises :class:`Terminated` in the main thread (seen, like
+    Ctrl-C, when a chunk hands control back to Python); elsewhere (another thread, where
+    signals cannot be set) the block runs unchanged."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    before = signal.signal(signal.SIGTERM, _raise_terminated)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, before)
+
+
+def _how(err: BaseException) -> tuple[str, int]:
+    """What stopped training, as the message says it, and the exit code."""
+    return ("terminated (SIGTERM)", 143) if isinstance(err, Terminated) else ("interrupted", 130)
+
+
+def interrupted_before_start(out: Path, err: BaseException | None = None) -> TrainingInterrupted:
     """The interruption of a run stopped before its first evaluation (nothing to resume)."""
+    how, code = _how(err)
     return TrainingInterrupted(
-        f"interrupted before the first evaluation; nothing to resume in {out} "
-        "(start again with --force)"
+        f"{how} before the first evaluation; nothing to resume in {out} (start again with --force)",
+        code,
     )
 
 
@@ -210,16 +247,18 @@ def run_loop(
                 f"[{label}] episode {point['episode']}/{episodes}  {status}  "
                 f"(wall {point['wall_s']:.0f}s{'' if eta is None else f'  ETA {eta:.0f}s'})"
             )
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as err:
         bar.close()
         if not good[1]:
-            raise interrupted_before_start(out) from None
+            raise interrupted_before_start(out, err) from None
         save(good)
         write_metrics(out, metric_rows(good[1], info))
         ep = good[1][-1]["episode"]
+        how, code = _how(err)
         raise TrainingInterrupted(
-            f"interrupted at episode {ep} of {episodes}; checkpoint saved in {out}/checkpoints; "
-            f"continue with: bicl train --resume {out}"
+            f"{how} at episode {ep} of {episodes}; checkpoint saved in {out}/checkpoints; "
+            f"continue with: bicl train --resume {out}",
+            code,
         ) from None
     finally:
         bar.close()

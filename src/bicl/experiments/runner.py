@@ -41,6 +41,7 @@ from bicl.experiments.loop import (
     TrainingDiverged,
     TrainingInterrupted,
     interrupted_before_start,
+    on_sigterm,
     programs,
     run_loop,
 )
@@ -111,7 +112,8 @@ def train(
     Raises:
         BiclError: bad input (nothing written).
         TrainingDiverged: a NaN/inf metric; the last good checkpoint is kept.
-        TrainingInterrupted: Ctrl-C; a checkpoint of the last completed chunk is saved.
+        TrainingInterrupted: Ctrl-C or SIGTERM; a checkpoint of the last completed chunk is
+            saved (``exit_code`` 130 or 143).
     """
     if backend is not None:
         return train_on(backend, env, algo, out=out, force=force, progress=progress, **settings)
@@ -121,11 +123,12 @@ def train(
     prepare_run_dir(out)
     atomic_write_json(out / "config.json", config_json)
     progs = programs(plan)
-    try:
-        runs = progs.init(plan.keys(), plan.hparams())
-    except KeyboardInterrupt:
-        raise interrupted_before_start(out) from None
-    runs, history = run_loop(plan, progs, out, runs, [], progress)
+    with on_sigterm():
+        try:
+            runs = progs.init(plan.keys(), plan.hparams())
+        except KeyboardInterrupt as err:
+            raise interrupted_before_start(out, err) from None
+        runs, history = run_loop(plan, progs, out, runs, [], progress)
     return finish(plan, progs, out, runs, history, config_json)
 
 
@@ -173,7 +176,8 @@ def resume(
     atomic_write_json(out / "config.json", cfg)
     shutil.rmtree(out / "tb", ignore_errors=True)  # rebuilt from the history by run_loop
     progs = programs(plan)
-    runs, history = run_loop(plan, progs, out, runs, history, progress)
+    with on_sigterm():
+        runs, history = run_loop(plan, progs, out, runs, history, progress)
     return finish(plan, progs, out, runs, history, cfg)
 
 

@@ -420,7 +420,9 @@ def run_grid(
                 record["status"] = "interrupted"
                 record["wall_s"] = round(time.perf_counter() - c0, 2)
                 if isinstance(err, runner.TrainingInterrupted):  # name the cell
-                    raise runner.TrainingInterrupted(f"{p.cell.path}: {err.message}") from None
+                    raise runner.TrainingInterrupted(
+                        f"{p.cell.path}: {err.message}", err.exit_code
+                    ) from None
                 raise
             record["wall_s"] = round(time.perf_counter() - c0, 2)
             record["status"] = status if p.status != "resume" else f"resumed, {status}"
