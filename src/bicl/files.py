@@ -7,10 +7,13 @@ and the demo all write through here.
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
 import math
 import os
 import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -90,6 +93,40 @@ def check_out_dir(out: str | os.PathLike, force: bool, how: str = "write into it
     path = Path(out)
     if path.exists() and not path.is_dir():
         raise BiclError(f"--out {path} exists and is not a directory")
-    if path.is_dir() and any(path.iterdir()) and not force:
+    if path.is_dir() and any(p.name != WRITER_LOCK for p in path.iterdir()) and not force:
         raise BiclError(f"--out {path} is not empty; pass --force to {how}")
     return path
+
+
+#: the file in an output folder whose OS lock its one writer holds (it holds the writer's pid)
+WRITER_LOCK = ".bicl-writer.lock"
+
+
+class FolderInUse(BiclError):
+    """Another live process holds the folder's writer lock."""
+
+
+@contextlib.contextmanager
+def writer_lock(folder: str | os.PathLike) -> Iterator[Path]:
+    """Hold ``folder``'s exclusive writer lock for the block (creating the folder if new): an
+    OS file lock (``flock``) on :data:`WRITER_LOCK`, released by the OS when its process ends,
+    so a lock never outlives a killed writer. A second writer gets a :class:`FolderInUse`
+    naming the holder's pid, and the folder is left as it was."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    fd = os.open(folder / WRITER_LOCK, os.O_RDWR | os.O_CREAT, 0o666)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        holder = os.pread(fd, 32, 0).decode("ascii", "replace").strip() or "unknown"
+        os.close(fd)
+        raise FolderInUse(
+            f"{folder} is in use by another bicl process (pid {holder}); wait for it to end "
+            "or stop it first"
+        ) from None
+    try:
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        yield folder
+    finally:
+        os.close(fd)

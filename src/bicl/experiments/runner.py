@@ -56,6 +56,7 @@ from bicl.experiments.rundir import (
     read_json,
 )
 from bicl.experiments.scale.blocks import Block, BlockResult, install_run_dir, resume_block
+from bicl.files import writer_lock
 from bicl.rl.evaluation import evaluate
 from bicl.rl.trainer import run_algorithm
 
@@ -119,17 +120,18 @@ def train(
         return train_on(backend, env, algo, out=out, force=force, progress=progress, **settings)
     plan = resolve(env, algo, **settings)
     out = check_new_run_dir(out, force)
-    config_json = plan_config(plan)
-    prepare_run_dir(out)
-    atomic_write_json(out / "config.json", config_json)
-    progs = programs(plan)
-    with on_sigterm():
-        try:
-            runs = progs.init(plan.keys(), plan.hparams())
-        except KeyboardInterrupt as err:
-            raise interrupted_before_start(out, err) from None
-        runs, history = run_loop(plan, progs, out, runs, [], progress)
-    return finish(plan, progs, out, runs, history, config_json)
+    with writer_lock(out):  # before --force removes anything: never under a live writer
+        config_json = plan_config(plan)
+        prepare_run_dir(out)
+        atomic_write_json(out / "config.json", config_json)
+        progs = programs(plan)
+        with on_sigterm():
+            try:
+                runs = progs.init(plan.keys(), plan.hparams())
+            except KeyboardInterrupt as err:
+                raise interrupted_before_start(out, err) from None
+            runs, history = run_loop(plan, progs, out, runs, [], progress)
+        return finish(plan, progs, out, runs, history, config_json)
 
 
 def load_run(out: str | Path, episodes: int | None = None) -> tuple[Plan, Any, list, dict]:
@@ -159,6 +161,14 @@ def resume(
     if backend is not None:
         return resume_on(backend, out, episodes, progress)
     out = Path(out)
+    if not (out / "config.json").is_file():
+        load_run(out)  # says why it is no run directory, before the lock writes anything
+    with writer_lock(out):
+        return _resume_here(out, episodes, progress)
+
+
+def _resume_here(out: Path, episodes: int | None, progress: bool) -> Results:
+    """:func:`resume` in this process, the writer lock held."""
     plan, runs, history, cfg = load_run(out, episodes)
     done = history[-1]["episode"]
     if plan.train.episodes < done:
@@ -269,21 +279,25 @@ def train_on(
     same run directory, same :class:`~bicl.experiments.artifacts.Results`."""
     plan = resolve(env, algo, **settings)
     out = check_new_run_dir(out, force)
-    kwargs = {"env": env, "algo": algo, **settings}
-    block = Block(mode="train", shown_as=str(out), kwargs=kwargs)
-    result = _run(backend, block, algo, plan.train.episodes, progress)
-    return _finish(out, result)
+    with writer_lock(out):
+        kwargs = {"env": env, "algo": algo, **settings}
+        block = Block(mode="train", shown_as=str(out), kwargs=kwargs)
+        result = _run(backend, block, algo, plan.train.episodes, progress)
+        return _finish(out, result)
 
 
 def resume_on(backend: Any, out: str | Path, episodes: int | None = None, progress: bool = True):
     """:func:`resume` with the training on ``backend``."""
     out = Path(out)
-    plan, _, history, _ = load_run(out, episodes)  # every check of an in-process resume
-    done = history[-1]["episode"]
-    if plan.train.episodes < done:
-        raise BiclError(
-            f"--episodes {plan.train.episodes} is below the {done} episodes this run has done"
-        )
-    block = resume_block(out, episodes)
-    result = _run(backend, block, plan.algo_name, plan.train.episodes, progress)
-    return _finish(out, result)
+    if not (out / "config.json").is_file():
+        load_run(out)  # says why it is no run directory, before the lock writes anything
+    with writer_lock(out):
+        plan, _, history, _ = load_run(out, episodes)  # every check of an in-process resume
+        done = history[-1]["episode"]
+        if plan.train.episodes < done:
+            raise BiclError(
+                f"--episodes {plan.train.episodes} is below the {done} episodes this run has done"
+            )
+        block = resume_block(out, episodes)
+        result = _run(backend, block, plan.algo_name, plan.train.episodes, progress)
+        return _finish(out, result)
