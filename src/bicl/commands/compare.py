@@ -52,6 +52,12 @@ def add_parser(subparsers) -> None:
     )
     p.add_argument("dir", help="run directory written by bicl train")
     p.add_argument("--run", type=int, default=0, help="run index (0; see bicl eval)")
+    p.add_argument(
+        "--trust-code",
+        action="store_true",
+        help="run the user task (FILE.py:FACTORY or module:FACTORY) the run directory names; "
+        "its code runs (refused without this flag)",
+    )
     p.add_argument("--out", help="output folder (default RUN_DIR/compare)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     p.add_argument(
@@ -66,11 +72,11 @@ def add_parser(subparsers) -> None:
     p.set_defaults(func=run)
 
 
-def _load(run_dir: str, k: int):
+def _load(run_dir: str, k: int, trust_code: bool = False):
     """The run's algorithm, learner state, the environment to solve and its identity."""
     import jax
 
-    plan, runs, history, _ = load_run(run_dir)
+    plan, runs, history, _ = load_run(run_dir, trust_code=trust_code)
     info = plan.run_info
     if not 0 <= k < len(info):
         raise BiclError(f"--run {k} is out of range: {run_dir} has runs 0..{len(info) - 1}")
@@ -176,7 +182,7 @@ def run(args) -> int:
     out = Path(args.out) if args.out else run_dir / "compare"
     if out.exists() and not out.is_dir():
         raise BiclError(f"--out {out} exists and is not a directory")
-    algo, learner, env, label = _load(str(run_dir), args.run)
+    algo, learner, env, label = _load(str(run_dir), args.run, args.trust_code)
 
     import jax
 

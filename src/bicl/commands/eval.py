@@ -23,12 +23,20 @@ def add_parser(subparsers) -> None:
     p.add_argument("--episodes", type=int, default=30, help="executions per run (30)")
     p.add_argument("--seed", type=int, default=0, help="PRNG seed of the executions (0)")
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    p.add_argument(
+        "--trust-code",
+        action="store_true",
+        help="run the user task (FILE.py:FACTORY or module:FACTORY) the run directory names; "
+        "its code runs (refused without this flag)",
+    )
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
     """Run ``bicl eval``; see the module docstring."""
-    res = evaluate_run_dir(args.dir, episodes=args.episodes, seed=args.seed)
+    res = evaluate_run_dir(
+        args.dir, episodes=args.episodes, seed=args.seed, trust_code=args.trust_code
+    )
     if args.json:
         print(json.dumps(res, indent=2))
         return 0

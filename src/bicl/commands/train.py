@@ -77,6 +77,12 @@ def add_parser(subparsers) -> None:
     )
     p.add_argument("--force", action="store_true", help="reuse a non-empty --out")
     p.add_argument("--resume", metavar="DIR", help="continue the run in DIR")
+    p.add_argument(
+        "--trust-code",
+        action="store_true",
+        help="run the user task (FILE.py:FACTORY or module:FACTORY) the run directory names; "
+        "its code runs (refused without this flag)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar or log lines")
     add_backend_arguments(p, "the plan (one block)")
     p.set_defaults(func=run)
@@ -123,7 +129,11 @@ def run(args) -> int:
                     "allowed with it (only --episodes, --no-progress)"
                 )
             results = resume(
-                args.resume, episodes=args.episodes, progress=progress, backend=backend
+                args.resume,
+                episodes=args.episodes,
+                progress=progress,
+                backend=backend,
+                trust_code=args.trust_code,
             )
         else:
             if not args.env:

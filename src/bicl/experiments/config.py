@@ -537,8 +537,27 @@ def _with_settings_added_later(algo_config: Any) -> Any:
     return out
 
 
+class UntrustedCode(BiclError):
+    """A run directory names a user task, whose code would run to rebuild it."""
+
+
+def check_trusted(cfg: dict, where: Any, trust_code: bool) -> None:
+    """Refuse a ``config.json`` that names a user task (``FILE.py:FACTORY`` or
+    ``module:FACTORY``: building it imports and calls that code) unless ``trust_code``; the
+    built-in task names run nothing the file names."""
+    name = cfg.get("env", {}).get("name") if isinstance(cfg.get("env"), dict) else None
+    if trust_code or not isinstance(name, str) or ":" not in name:
+        return
+    where_code, _, factory = name.rpartition(":")
+    raise UntrustedCode(
+        f"{where} names the user task {name!r}: loading it would run {factory}() from "
+        f"{where_code}; pass --trust-code (trust_code=True) if you trust that code"
+    )
+
+
 def plan_from_config(cfg: dict, episodes: int | None = None) -> Plan:
     """Rebuild the plan a ``config.json`` describes (optionally with a new episode budget).
+    The caller has checked the file with :func:`check_trusted`.
 
     The algorithm config comes from the file, not from the current defaults, so a resumed run
     keeps its hyper-parameters even if the defaults changed since (a setting added after the

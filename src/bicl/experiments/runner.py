@@ -29,6 +29,7 @@ from bicl.experiments.config import (
     RUNNER_DEFAULTS,
     Plan,
     check_int,
+    check_trusted,
     dataclass_dict,
     env_summary,
     plan_config,
@@ -134,13 +135,18 @@ def train(
         return finish(plan, progs, out, runs, history, config_json)
 
 
-def load_run(out: str | Path, episodes: int | None = None) -> tuple[Plan, Any, list, dict]:
-    """Plan, restored runs, metrics history and configuration of a run directory."""
+def load_run(
+    out: str | Path, episodes: int | None = None, trust_code: bool = False
+) -> tuple[Plan, Any, list, dict]:
+    """Plan, restored runs, metrics history and configuration of a run directory. A run of a
+    user task is refused (:class:`~bicl.experiments.config.UntrustedCode`) unless
+    ``trust_code``: rebuilding it runs the task's code."""
     out = Path(out)
     if not out.is_dir():
         raise BiclError(f"run directory {out} does not exist")
     cfg = read_json(out / "config.json", "run configuration (is this a bicl run directory?)")
     check_format(cfg, out)
+    check_trusted(cfg, out / "config.json", trust_code)
     plan = plan_from_config(cfg, episodes)
     ckpts = Checkpoints(out / "checkpoints", plan.keep_checkpoints)
     if ckpts.latest() is None:
@@ -153,23 +159,27 @@ def load_run(out: str | Path, episodes: int | None = None) -> tuple[Plan, Any, l
 
 
 def resume(
-    out: str | Path, episodes: int | None = None, progress: bool = True, backend: Any = None
+    out: str | Path,
+    episodes: int | None = None,
+    progress: bool = True,
+    backend: Any = None,
+    trust_code: bool = False,
 ) -> Results:
     """Continue the run in ``out`` from its latest checkpoint up to ``episodes`` (default: the
     budget in its config.json). Ends bit-identical to an uninterrupted run of that length.
-    ``backend``: as for :func:`train`."""
+    ``backend``: as for :func:`train`; ``trust_code``: as for :func:`load_run`."""
     if backend is not None:
-        return resume_on(backend, out, episodes, progress)
+        return resume_on(backend, out, episodes, progress, trust_code)
     out = Path(out)
     if not (out / "config.json").is_file():
         load_run(out)  # says why it is no run directory, before the lock writes anything
     with writer_lock(out):
-        return _resume_here(out, episodes, progress)
+        return _resume_here(out, episodes, progress, trust_code)
 
 
-def _resume_here(out: Path, episodes: int | None, progress: bool) -> Results:
+def _resume_here(out: Path, episodes: int | None, progress: bool, trust_code: bool) -> Results:
     """:func:`resume` in this process, the writer lock held."""
-    plan, runs, history, cfg = load_run(out, episodes)
+    plan, runs, history, cfg = load_run(out, episodes, trust_code)
     done = history[-1]["episode"]
     if plan.train.episodes < done:
         raise BiclError(
@@ -191,13 +201,15 @@ def _resume_here(out: Path, episodes: int | None, progress: bool) -> Results:
     return finish(plan, progs, out, runs, history, cfg)
 
 
-def evaluate_run_dir(out: str | Path, episodes: int = 30, seed: int = 0) -> dict:
+def evaluate_run_dir(
+    out: str | Path, episodes: int = 30, seed: int = 0, trust_code: bool = False
+) -> dict:
     """T-Reward of every run of ``out``'s latest checkpoint: ``episodes`` decentralised
     executions each (keys from ``PRNGKey(seed)``), with its mean and 95% CI over all runs and,
     for Bi-CL per c and for a group per member (``per_c``). Writes nothing."""
     episodes = check_int("episodes", episodes, 1)
     seed = check_int("seed", seed, 0, 2**31 - 1)
-    plan, runs, history, _ = load_run(out)
+    plan, runs, history, _ = load_run(out, trust_code=trust_code)
 
     def one(st, k):  # on the run's own environment (a group's member)
         algo = run_algorithm(plan.algo, st.env)
@@ -248,13 +260,13 @@ def _run(backend: Any, block: Block, label: str, total: int, progress: bool) -> 
     return result
 
 
-def _finish(out: Path, result: BlockResult):
+def _finish(out: Path, result: BlockResult, trust_code: bool):
     """Install the result and return what the in-process runner would (:class:`Results`,
     restored from the final checkpoint), or raise its divergence."""
     install_run_dir(out, result.files, result.dirs)
     if result.status == "diverged":
         raise TrainingDiverged(result.error)
-    plan, runs, history, config = load_run(out)
+    plan, runs, history, config = load_run(out, trust_code=trust_code)
     return Results(
         out=out,
         summary=read_json(out / "summary.json", "run summary"),
@@ -283,21 +295,28 @@ def train_on(
         kwargs = {"env": env, "algo": algo, **settings}
         block = Block(mode="train", shown_as=str(out), kwargs=kwargs)
         result = _run(backend, block, algo, plan.train.episodes, progress)
-        return _finish(out, result)
+        return _finish(out, result, trust_code=True)  # the caller named the task itself
 
 
-def resume_on(backend: Any, out: str | Path, episodes: int | None = None, progress: bool = True):
+def resume_on(
+    backend: Any,
+    out: str | Path,
+    episodes: int | None = None,
+    progress: bool = True,
+    trust_code: bool = False,
+):
     """:func:`resume` with the training on ``backend``."""
     out = Path(out)
     if not (out / "config.json").is_file():
         load_run(out)  # says why it is no run directory, before the lock writes anything
     with writer_lock(out):
-        plan, _, history, _ = load_run(out, episodes)  # every check of an in-process resume
+        # every check of an in-process resume
+        plan, _, history, _ = load_run(out, episodes, trust_code)
         done = history[-1]["episode"]
         if plan.train.episodes < done:
             raise BiclError(
                 f"--episodes {plan.train.episodes} is below the {done} episodes this run has done"
             )
-        block = resume_block(out, episodes)
+        block = resume_block(out, episodes, trust_code)
         result = _run(backend, block, plan.algo_name, plan.train.episodes, progress)
-        return _finish(out, result)
+        return _finish(out, result, trust_code)

@@ -103,10 +103,17 @@ def _inside(root: Path, rel: str) -> Path:
     return root.joinpath(*parts)
 
 
-def resume_block(run_dir: str | os.PathLike, episodes: int | None) -> Block:
-    """The block that continues the run in ``run_dir`` (its files travel with it)."""
+def resume_block(
+    run_dir: str | os.PathLike, episodes: int | None, trust_code: bool = False
+) -> Block:
+    """The block that continues the run in ``run_dir`` (its files travel with it);
+    ``trust_code``: the driver allowed the user task the run directory names."""
     files, dirs = pack_dir(run_dir)
-    return Block(mode="resume", shown_as=str(run_dir), episodes=episodes, files=files, dirs=dirs)
+    kwargs = {"trust_code": True} if trust_code else {}
+    return Block(
+        mode="resume", shown_as=str(run_dir), episodes=episodes, files=files, dirs=dirs,
+        kwargs=kwargs,
+    )  # fmt: skip
 
 
 def _remove(entry: Path) -> None:

@@ -26,7 +26,12 @@ def compute_block(block: Block) -> BlockResult:
         status, error = "trained", ""
         try:
             if block.mode == "resume":
-                results = runner.resume(run_dir, episodes=block.episodes, progress=False)
+                results = runner.resume(
+                    run_dir,
+                    episodes=block.episodes,
+                    progress=False,
+                    trust_code=bool(block.kwargs.get("trust_code")),
+                )
             elif block.mode == "train":
                 results = runner.train(**block.kwargs, out=run_dir, progress=False)
             else:
