@@ -25,7 +25,9 @@ import csv
 import io
 import json
 import os
+import re
 import shutil
+import sys
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
@@ -247,23 +249,62 @@ class Checkpoints:
 
     def restore(self, target: Any) -> tuple[Any, list[dict], dict]:
         """Restore the latest checkpoint into ``target``'s structure and dtypes (an abstract
-        tree, e.g. ``jax.eval_shape`` of the initial runs); returns (runs, history, record)."""
-        import orbax.checkpoint as ocp  # lazy, as in save
+        tree, e.g. ``jax.eval_shape`` of the initial runs); returns (runs, history, record).
 
+        ``latest.json`` may only name a checkpoint folder of this run directory. When the
+        newest checkpoint cannot be read, the older kept ones are tried, newest first (one
+        line on stderr says so); the record then describes the one restored."""
         record = self.latest()
         if record is None:
             raise BiclError(f"no checkpoint in {self.root}; nothing to resume")
-        folder = self.root / record["name"]
+        name = record.get("name") if isinstance(record, dict) else None
+        if not isinstance(name, str) or not _CHECKPOINT_NAME.fullmatch(name):
+            raise BiclError(
+                f"{self.root / 'latest.json'} names {name!r}, not a checkpoint of this run "
+                "directory (ep_ and nine digits)"
+            )
+        older = sorted(
+            (p.name for p in self.root.iterdir() if _CHECKPOINT_NAME.fullmatch(p.name)),
+            reverse=True,
+        )
+        candidates = [name] + [n for n in older if n < name]
+        first_error = None
+        for candidate in candidates:
+            try:
+                runs, history = self._restore_one(self.root / candidate, target)
+            except BiclError as err:
+                first_error = first_error or err
+                continue
+            if candidate != name:
+                sys.stderr.write(
+                    f"bicl: {first_error}; continuing from the previous checkpoint {candidate}\n"
+                )
+                record = {
+                    "name": candidate,
+                    "episode": int(history[-1]["episode"]) if history else 0,
+                    "eval_points": len(history),
+                }
+            return runs, history, record
+        raise first_error
+
+    @staticmethod
+    def _restore_one(folder: Path, target: Any) -> tuple[Any, list[dict]]:
+        import orbax.checkpoint as ocp  # lazy, as in save
+
         history = read_json(folder / "history.json", "checkpoint history")
         ckptr = ocp.StandardCheckpointer()
         try:
             runs = ckptr.restore((folder / "state").absolute(), target)
-        except (ValueError, KeyError, TypeError, FileNotFoundError) as err:
+        except Exception as err:  # orbax and tensorstore raise many kinds on damaged files
             first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
             raise BiclError(f"cannot restore checkpoint {folder}: {first}") from None
         finally:
             ckptr.close()
-        return runs, history, record
+        return runs, history
+
+
+#: a checkpoint folder's name (:func:`checkpoint_name`)
+_CHECKPOINT_NAME = re.compile(r"ep_\d{9}")
 
 
 def run_labels(run_info: Iterable[dict]) -> list[str]:
