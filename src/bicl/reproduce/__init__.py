@@ -28,7 +28,7 @@ from typing import Any
 from bicl.experiments.rundir import atomic_write_json
 from bicl.reproduce.experiments import QUICK, Settings
 from bicl.reproduce.extras import compute_extras
-from bicl.reproduce.report import build_report
+from bicl.reproduce.report import build_report, check_report_is_ours
 from bicl.reproduce.run import finished_cells, run_grid
 from bicl.reproduce.targets import TARGETS, Target, check_algorithms, choices, order, targets_of
 
@@ -64,6 +64,7 @@ def reproduce(
     for t in targets:  # build the cells now: bad settings fail before anything is written
         t.cells(settings)
     out = Path(out)
+    check_report_is_ours(out, force)
     started = datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
     t0 = time.perf_counter()
     grid = None

@@ -14,6 +14,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from bicl.errors import BiclError
 from bicl.experiments.rundir import atomic_write_json, atomic_write_text, read_metrics_jsonl
 from bicl.reproduce.cells import (
     CELL_COLUMNS,
@@ -125,8 +126,29 @@ def _versions(datas: Sequence[CellData]) -> str:
     return "unknown"
 
 
+#: the first line of every REPORT.md this module writes (how a rerun knows the file is its own)
+REPORT_TITLE = "# bicl reproduction report"
+
+
+def check_report_is_ours(out: Path, force: bool) -> None:
+    """Refuse to replace an ``OUT/REPORT.md`` that ``bicl reproduce`` did not write, unless
+    ``force`` (one line; nothing written)."""
+    path = Path(out) / "REPORT.md"
+    if force or not path.is_file():
+        return
+    try:
+        first = path.read_text(encoding="utf-8", errors="replace").split("\n", 1)[0]
+    except OSError:
+        first = ""
+    if first.strip() != REPORT_TITLE:
+        raise BiclError(
+            f"{path} was not written by bicl reproduce; pass --force to replace it, or choose "
+            "another --out"
+        )
+
+
 def _header(datas: Sequence[CellData], settings: Settings, run_info: dict | None) -> list[str]:
-    lines = ["# bicl reproduction report", ""]
+    lines = [REPORT_TITLE, ""]
     if settings.quick:
         lines += [
             "> **Quick smoke run (`--quick`), not the reproduction.** A few hundred episodes or "
