@@ -70,3 +70,15 @@ def test_a_damaged_newest_checkpoint_falls_back_to_the_previous_one(runs, tmp_pa
     res = runner.resume(out, episodes=64, progress=False)
     assert "continuing from the previous checkpoint ep_000000032" in capsys.readouterr().err
     assert res.params_sha256 == full
+
+
+def test_resume_of_a_finished_run_repairs_its_metrics_and_records_what_it_did(runs, tmp_path):
+    root, _ = runs
+    out = tmp_path / "run"
+    shutil.copytree(root / "half", out)
+    good = (out / "metrics.jsonl").read_text()
+    (out / "metrics.jsonl").write_text(good[: len(good) // 3] + "\x00garbage")
+    runner.resume(out, progress=False)  # nothing to train: 48 of 48 episodes done
+    assert (out / "metrics.jsonl").read_text() == good
+    record = json.loads((out / "config.json").read_text())["resumed"]
+    assert [(r["from_episode"], r["to_episode"]) for r in record] == [(48, 48)]

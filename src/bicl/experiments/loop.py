@@ -201,6 +201,8 @@ def run_loop(
     tb = TensorBoard(out / "tb", run_labels(info))
     for point in history:  # a resumed run's event files are rebuilt from its history
         tb.add(point["episode"], _tb_values(point, len(info)))
+    if history:  # and its metrics files (a damaged one is repaired, even with nothing to train)
+        write_metrics(out, metric_rows(history, info))
     label = plan.algo_name
     start = history[-1]["episode"] if history else 0
     bar = Progress(

@@ -186,18 +186,20 @@ def _resume_here(out: Path, episodes: int | None, progress: bool, trust_code: bo
             f"--episodes {plan.train.episodes} is below the {done} episodes this run has done"
         )
     cfg["train"] = plan_config(plan)["train"]
-    cfg["resumed"] = cfg.get("resumed", []) + [
-        {
-            "from_episode": done,
-            "to_episode": plan.train.episodes,
-            "at": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-        }
-    ]
-    atomic_write_json(out / "config.json", cfg)
+    atomic_write_json(out / "config.json", cfg)  # the new budget, before training past the old
     shutil.rmtree(out / "tb", ignore_errors=True)  # rebuilt from the history by run_loop
     progs = programs(plan)
     with on_sigterm():
         runs, history = run_loop(plan, progs, out, runs, history, progress)
+    # recorded once it has happened (an interrupted resume is not one)
+    cfg["resumed"] = cfg.get("resumed", []) + [
+        {
+            "from_episode": done,
+            "to_episode": history[-1]["episode"],
+            "at": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        }
+    ]
+    atomic_write_json(out / "config.json", cfg)
     return finish(plan, progs, out, runs, history, cfg)
 
 
