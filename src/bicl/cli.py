@@ -50,6 +50,11 @@ def main(argv: list[str] | None = None) -> int:
     except BiclError as err:
         sys.stderr.write(f"bicl: error: {err}\n")
         return 2
+    except OSError as err:  # disk full, read-only, name too long, permission: name the path
+        where = " ".join(str(f) for f in (err.filename, err.filename2) if f is not None)
+        what = err.strerror or type(err).__name__
+        sys.stderr.write(f"bicl: error: {what}{': ' + where if where else ''}\n")
+        return 2
     except KeyboardInterrupt:
         sys.stderr.write("bicl: interrupted\n")
         return 130

@@ -93,8 +93,9 @@ def read_json(path: str | os.PathLike, what: str) -> Any:
             return json.load(fh)
     except FileNotFoundError:
         raise BiclError(f"{what} not found: {path}") from None
-    except (OSError, json.JSONDecodeError) as err:
-        raise BiclError(f"cannot read {what} {path}: {err}") from None
+    except (OSError, ValueError) as err:  # JSONDecodeError and UnicodeDecodeError are both
+        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise BiclError(f"cannot read {what} {path}: {first}") from None
 
 
 def check_out_dir(out: str | os.PathLike, force: bool, how: str = "write into it") -> Path:

@@ -563,6 +563,8 @@ def plan_from_config(cfg: dict, episodes: int | None = None) -> Plan:
     keeps its hyper-parameters even if the defaults changed since (a setting added after the
     file was written takes the value such runs ran with, ``_ADDED_LATER``).
     """
+    if not isinstance(cfg, dict):
+        raise BiclError(f"config.json holds a {type(cfg).__name__}, not a run configuration")
     try:
         train = dict(cfg["train"])
         stored = train.pop("episodes")
@@ -579,12 +581,17 @@ def plan_from_config(cfg: dict, episodes: int | None = None) -> Plan:
             config=config,
             algo_config=_with_settings_added_later(cfg["algo"]["config"]),
         )
-    except (KeyError, TypeError) as err:
-        raise BiclError(f"config.json is missing or has a malformed entry: {err}") from None
-    plan = dataclasses.replace(plan, config_overrides=cfg.get("config_overrides", {}))
-    members_then = cfg["env"].get("members")
+        plan = dataclasses.replace(plan, config_overrides=dict(cfg.get("config_overrides", {})))
+        members_then = cfg["env"].get("members")
+        params_then = cfg["env"]["params"]
+    except BiclError:
+        raise
+    except (KeyError, TypeError, ValueError, AttributeError, IndexError) as err:
+        # a file edited by hand or damaged: say which entry, on one line
+        what = f"no entry {err}" if isinstance(err, KeyError) else str(err).splitlines()[0]
+        raise BiclError(f"config.json is missing or has a malformed entry: {what}") from None
     members_now = {name: env_summary(e) for name, e in plan.envs} if plan.members else None
-    if env_summary(plan.env) != cfg["env"]["params"] or members_now != members_then:
+    if env_summary(plan.env) != params_then or members_now != members_then:
         raise BiclError(
             f"environment {plan.env_name} now builds different parameters than when this run "
             "started (its preset changed); cannot continue it bit-identically"

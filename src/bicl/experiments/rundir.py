@@ -258,6 +258,8 @@ class Checkpoints:
         if record is None:
             raise BiclError(f"no checkpoint in {self.root}; nothing to resume")
         name = record.get("name") if isinstance(record, dict) else None
+        if not isinstance(record, dict) or type(record.get("episode")) is not int:
+            raise BiclError(f"{self.root / 'latest.json'} has no integer 'episode'")
         if not isinstance(name, str) or not _CHECKPOINT_NAME.fullmatch(name):
             raise BiclError(
                 f"{self.root / 'latest.json'} names {name!r}, not a checkpoint of this run "
@@ -292,6 +294,7 @@ class Checkpoints:
         import orbax.checkpoint as ocp  # lazy, as in save
 
         history = read_json(folder / "history.json", "checkpoint history")
+        check_history(history, folder / "history.json")
         ckptr = ocp.StandardCheckpointer()
         try:
             runs = ckptr.restore((folder / "state").absolute(), target)
@@ -301,6 +304,28 @@ class Checkpoints:
         finally:
             ckptr.close()
         return runs, history
+
+
+def check_history(history: Any, where: Path) -> None:
+    """Refuse (one line) a metrics history that is not a list of evaluation points, each with
+    an integer ``episode``, a number ``wall_s`` and ``metrics``: name -> one number per run."""
+    ok = isinstance(history, list) and bool(history)
+    for point in history if ok else ():
+        metrics = point.get("metrics") if isinstance(point, dict) else None
+        ok = (
+            type(point.get("episode")) is int
+            and isinstance(point.get("wall_s"), int | float)
+            and isinstance(metrics, dict)
+            and all(
+                isinstance(v, list)
+                and all(isinstance(x, int | float) or x in ("nan", "inf", "-inf") for x in v)
+                for v in metrics.values()
+            )
+        )
+        if not ok:
+            break
+    if not ok:
+        raise BiclError(f"{where} is not a metrics history (a list of evaluation points)")
 
 
 #: a checkpoint folder's name (:func:`checkpoint_name`)
