@@ -7,10 +7,13 @@ and the demo all write through here.
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
 import math
 import os
 import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -19,12 +22,23 @@ import numpy as np
 from bicl.errors import BiclError
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+#: the process's umask, read once on import (reading it means setting it)
+_UMASK = _umask()
+
+
 def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
     """Write ``text`` to ``path`` atomically (temporary file in the same folder + os.replace)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
+        os.fchmod(fd, 0o666 & ~_UMASK)  # mkstemp makes 0600: give the mode open() would
         with os.fdopen(fd, "w", encoding="utf-8") as fh:
             fh.write(text)
         os.replace(tmp, path)
@@ -79,8 +93,9 @@ def read_json(path: str | os.PathLike, what: str) -> Any:
             return json.load(fh)
     except FileNotFoundError:
         raise BiclError(f"{what} not found: {path}") from None
-    except (OSError, json.JSONDecodeError) as err:
-        raise BiclError(f"cannot read {what} {path}: {err}") from None
+    except (OSError, ValueError) as err:  # JSONDecodeError and UnicodeDecodeError are both
+        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise BiclError(f"cannot read {what} {path}: {first}") from None
 
 
 def check_out_dir(out: str | os.PathLike, force: bool, how: str = "write into it") -> Path:
@@ -90,6 +105,40 @@ def check_out_dir(out: str | os.PathLike, force: bool, how: str = "write into it
     path = Path(out)
     if path.exists() and not path.is_dir():
         raise BiclError(f"--out {path} exists and is not a directory")
-    if path.is_dir() and any(path.iterdir()) and not force:
+    if path.is_dir() and any(p.name != WRITER_LOCK for p in path.iterdir()) and not force:
         raise BiclError(f"--out {path} is not empty; pass --force to {how}")
     return path
+
+
+#: the file in an output folder whose OS lock its one writer holds (it holds the writer's pid)
+WRITER_LOCK = ".bicl-writer.lock"
+
+
+class FolderInUse(BiclError):
+    """Another live process holds the folder's writer lock."""
+
+
+@contextlib.contextmanager
+def writer_lock(folder: str | os.PathLike) -> Iterator[Path]:
+    """Hold ``folder``'s exclusive writer lock for the block (creating the folder if new): an
+    OS file lock (``flock``) on :data:`WRITER_LOCK`, released by the OS when its process ends,
+    so a lock never outlives a killed writer. A second writer gets a :class:`FolderInUse`
+    naming the holder's pid, and the folder is left as it was."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    fd = os.open(folder / WRITER_LOCK, os.O_RDWR | os.O_CREAT, 0o666)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        holder = os.pread(fd, 32, 0).decode("ascii", "replace").strip() or "unknown"
+        os.close(fd)
+        raise FolderInUse(
+            f"{folder} is in use by another bicl process (pid {holder}); wait for it to end "
+            "or stop it first"
+        ) from None
+    try:
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        yield folder
+    finally:
+        os.close(fd)

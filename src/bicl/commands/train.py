@@ -8,7 +8,8 @@
     bicl train --env route/N3_M3 --c 0 10 --out runs/n3 --backend ray [--address HEAD:6379]
 
 Exit codes: 0 done; 2 bad input (one line, nothing written); 3 training diverged (NaN/inf; the
-last good checkpoint is kept); 130 interrupted (a checkpoint was saved; resume it).
+last good checkpoint is kept); 130 interrupted by Ctrl-C, 143 by SIGTERM (a checkpoint was saved;
+resume it).
 """
 
 from __future__ import annotations
@@ -76,6 +77,12 @@ def add_parser(subparsers) -> None:
     )
     p.add_argument("--force", action="store_true", help="reuse a non-empty --out")
     p.add_argument("--resume", metavar="DIR", help="continue the run in DIR")
+    p.add_argument(
+        "--trust-code",
+        action="store_true",
+        help="run the user task (FILE.py:FACTORY or module:FACTORY) the run directory names; "
+        "its code runs (refused without this flag)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar or log lines")
     add_backend_arguments(p, "the plan (one block)")
     p.set_defaults(func=run)
@@ -122,7 +129,11 @@ def run(args) -> int:
                     "allowed with it (only --episodes, --no-progress)"
                 )
             results = resume(
-                args.resume, episodes=args.episodes, progress=progress, backend=backend
+                args.resume,
+                episodes=args.episodes,
+                progress=progress,
+                backend=backend,
+                trust_code=args.trust_code,
             )
         else:
             if not args.env:
@@ -151,7 +162,7 @@ def run(args) -> int:
         return 3
     except TrainingInterrupted as err:
         sys.stderr.write(f"bicl: {err}\n")
-        return 130
+        return err.exit_code
     finally:
         if backend is not None:
             backend.shutdown()

@@ -30,7 +30,7 @@ from bicl.algos.base import Algorithm, HParams, TrainConfig, get_algorithm
 from bicl.errors import BiclError
 from bicl.experiments.rundir import RUN_FORMAT, to_jsonable
 from bicl.rl.trainer import stack_envs, stack_hparams
-from bicl.tasks.protocol import Environment
+from bicl.tasks.protocol import Environment, padded_to
 from bicl.tasks.registry import canonical_name, expand, is_pattern, make
 from bicl.version import __version__
 
@@ -385,7 +385,7 @@ def resolve(
     members = tuple(make(name, **overrides) for name in member_names)
     if members:
         stack_envs(list(members))  # a one-line BiclError if they cannot share a program
-        env_obj = members[0].padded_to(members)
+        env_obj = padded_to(members[0], members)
     else:
         env_obj = make(env, **overrides)
 
@@ -537,13 +537,34 @@ def _with_settings_added_later(algo_config: Any) -> Any:
     return out
 
 
+class UntrustedCode(BiclError):
+    """A run directory names a user task, whose code would run to rebuild it."""
+
+
+def check_trusted(cfg: dict, where: Any, trust_code: bool) -> None:
+    """Refuse a ``config.json`` that names a user task (``FILE.py:FACTORY`` or
+    ``module:FACTORY``: building it imports and calls that code) unless ``trust_code``; the
+    built-in task names run nothing the file names."""
+    name = cfg.get("env", {}).get("name") if isinstance(cfg.get("env"), dict) else None
+    if trust_code or not isinstance(name, str) or ":" not in name:
+        return
+    where_code, _, factory = name.rpartition(":")
+    raise UntrustedCode(
+        f"{where} names the user task {name!r}: loading it would run {factory}() from "
+        f"{where_code}; pass --trust-code (trust_code=True) if you trust that code"
+    )
+
+
 def plan_from_config(cfg: dict, episodes: int | None = None) -> Plan:
     """Rebuild the plan a ``config.json`` describes (optionally with a new episode budget).
+    The caller has checked the file with :func:`check_trusted`.
 
     The algorithm config comes from the file, not from the current defaults, so a resumed run
     keeps its hyper-parameters even if the defaults changed since (a setting added after the
     file was written takes the value such runs ran with, ``_ADDED_LATER``).
     """
+    if not isinstance(cfg, dict):
+        raise BiclError(f"config.json holds a {type(cfg).__name__}, not a run configuration")
     try:
         train = dict(cfg["train"])
         stored = train.pop("episodes")
@@ -560,12 +581,17 @@ def plan_from_config(cfg: dict, episodes: int | None = None) -> Plan:
             config=config,
             algo_config=_with_settings_added_later(cfg["algo"]["config"]),
         )
-    except (KeyError, TypeError) as err:
-        raise BiclError(f"config.json is missing or has a malformed entry: {err}") from None
-    plan = dataclasses.replace(plan, config_overrides=cfg.get("config_overrides", {}))
-    members_then = cfg["env"].get("members")
+        plan = dataclasses.replace(plan, config_overrides=dict(cfg.get("config_overrides", {})))
+        members_then = cfg["env"].get("members")
+        params_then = cfg["env"]["params"]
+    except BiclError:
+        raise
+    except (KeyError, TypeError, ValueError, AttributeError, IndexError) as err:
+        # a file edited by hand or damaged: say which entry, on one line
+        what = f"no entry {err}" if isinstance(err, KeyError) else str(err).splitlines()[0]
+        raise BiclError(f"config.json is missing or has a malformed entry: {what}") from None
     members_now = {name: env_summary(e) for name, e in plan.envs} if plan.members else None
-    if env_summary(plan.env) != cfg["env"]["params"] or members_now != members_then:
+    if env_summary(plan.env) != params_then or members_now != members_then:
         raise BiclError(
             f"environment {plan.env_name} now builds different parameters than when this run "
             "started (its preset changed); cannot continue it bit-identically"

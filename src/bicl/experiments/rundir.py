@@ -25,7 +25,9 @@ import csv
 import io
 import json
 import os
+import re
 import shutil
+import sys
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
@@ -247,23 +249,87 @@ class Checkpoints:
 
     def restore(self, target: Any) -> tuple[Any, list[dict], dict]:
         """Restore the latest checkpoint into ``target``'s structure and dtypes (an abstract
-        tree, e.g. ``jax.eval_shape`` of the initial runs); returns (runs, history, record)."""
-        import orbax.checkpoint as ocp  # lazy, as in save
+        tree, e.g. ``jax.eval_shape`` of the initial runs); returns (runs, history, record).
 
+        ``latest.json`` may only name a checkpoint folder of this run directory. When the
+        newest checkpoint cannot be read, the older kept ones are tried, newest first (one
+        line on stderr says so); the record then describes the one restored."""
         record = self.latest()
         if record is None:
             raise BiclError(f"no checkpoint in {self.root}; nothing to resume")
-        folder = self.root / record["name"]
+        name = record.get("name") if isinstance(record, dict) else None
+        if not isinstance(record, dict) or type(record.get("episode")) is not int:
+            raise BiclError(f"{self.root / 'latest.json'} has no integer 'episode'")
+        if not isinstance(name, str) or not _CHECKPOINT_NAME.fullmatch(name):
+            raise BiclError(
+                f"{self.root / 'latest.json'} names {name!r}, not a checkpoint of this run "
+                "directory (ep_ and nine digits)"
+            )
+        older = sorted(
+            (p.name for p in self.root.iterdir() if _CHECKPOINT_NAME.fullmatch(p.name)),
+            reverse=True,
+        )
+        candidates = [name] + [n for n in older if n < name]
+        first_error = None
+        for candidate in candidates:
+            try:
+                runs, history = self._restore_one(self.root / candidate, target)
+            except BiclError as err:
+                first_error = first_error or err
+                continue
+            if candidate != name:
+                sys.stderr.write(
+                    f"bicl: {first_error}; continuing from the previous checkpoint {candidate}\n"
+                )
+                record = {
+                    "name": candidate,
+                    "episode": int(history[-1]["episode"]) if history else 0,
+                    "eval_points": len(history),
+                }
+            return runs, history, record
+        raise first_error
+
+    @staticmethod
+    def _restore_one(folder: Path, target: Any) -> tuple[Any, list[dict]]:
+        import orbax.checkpoint as ocp  # lazy, as in save
+
         history = read_json(folder / "history.json", "checkpoint history")
+        check_history(history, folder / "history.json")
         ckptr = ocp.StandardCheckpointer()
         try:
             runs = ckptr.restore((folder / "state").absolute(), target)
-        except (ValueError, KeyError, TypeError, FileNotFoundError) as err:
+        except Exception as err:  # orbax and tensorstore raise many kinds on damaged files
             first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
             raise BiclError(f"cannot restore checkpoint {folder}: {first}") from None
         finally:
             ckptr.close()
-        return runs, history, record
+        return runs, history
+
+
+def check_history(history: Any, where: Path) -> None:
+    """Refuse (one line) a metrics history that is not a list of evaluation points, each with
+    an integer ``episode``, a number ``wall_s`` and ``metrics``: name -> one number per run."""
+    ok = isinstance(history, list) and bool(history)
+    for point in history if ok else ():
+        metrics = point.get("metrics") if isinstance(point, dict) else None
+        ok = (
+            type(point.get("episode")) is int
+            and isinstance(point.get("wall_s"), int | float)
+            and isinstance(metrics, dict)
+            and all(
+                isinstance(v, list)
+                and all(isinstance(x, int | float) or x in ("nan", "inf", "-inf") for x in v)
+                for v in metrics.values()
+            )
+        )
+        if not ok:
+            break
+    if not ok:
+        raise BiclError(f"{where} is not a metrics history (a list of evaluation points)")
+
+
+#: a checkpoint folder's name (:func:`checkpoint_name`)
+_CHECKPOINT_NAME = re.compile(r"ep_\d{9}")
 
 
 def run_labels(run_info: Iterable[dict]) -> list[str]:

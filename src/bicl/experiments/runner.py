@@ -29,6 +29,7 @@ from bicl.experiments.config import (
     RUNNER_DEFAULTS,
     Plan,
     check_int,
+    check_trusted,
     dataclass_dict,
     env_summary,
     plan_config,
@@ -41,6 +42,7 @@ from bicl.experiments.loop import (
     TrainingDiverged,
     TrainingInterrupted,
     interrupted_before_start,
+    on_sigterm,
     programs,
     run_loop,
 )
@@ -55,6 +57,7 @@ from bicl.experiments.rundir import (
     read_json,
 )
 from bicl.experiments.scale.blocks import Block, BlockResult, install_run_dir, resume_block
+from bicl.files import writer_lock
 from bicl.rl.evaluation import evaluate
 from bicl.rl.trainer import run_algorithm
 
@@ -111,31 +114,39 @@ def train(
     Raises:
         BiclError: bad input (nothing written).
         TrainingDiverged: a NaN/inf metric; the last good checkpoint is kept.
-        TrainingInterrupted: Ctrl-C; a checkpoint of the last completed chunk is saved.
+        TrainingInterrupted: Ctrl-C or SIGTERM; a checkpoint of the last completed chunk is
+            saved (``exit_code`` 130 or 143).
     """
     if backend is not None:
         return train_on(backend, env, algo, out=out, force=force, progress=progress, **settings)
     plan = resolve(env, algo, **settings)
     out = check_new_run_dir(out, force)
-    config_json = plan_config(plan)
-    prepare_run_dir(out)
-    atomic_write_json(out / "config.json", config_json)
-    progs = programs(plan)
-    try:
-        runs = progs.init(plan.keys(), plan.hparams())
-    except KeyboardInterrupt:
-        raise interrupted_before_start(out) from None
-    runs, history = run_loop(plan, progs, out, runs, [], progress)
-    return finish(plan, progs, out, runs, history, config_json)
+    with writer_lock(out):  # before --force removes anything: never under a live writer
+        config_json = plan_config(plan)
+        prepare_run_dir(out)
+        atomic_write_json(out / "config.json", config_json)
+        progs = programs(plan)
+        with on_sigterm():
+            try:
+                runs = progs.init(plan.keys(), plan.hparams())
+            except KeyboardInterrupt as err:
+                raise interrupted_before_start(out, err) from None
+            runs, history = run_loop(plan, progs, out, runs, [], progress)
+        return finish(plan, progs, out, runs, history, config_json)
 
 
-def load_run(out: str | Path, episodes: int | None = None) -> tuple[Plan, Any, list, dict]:
-    """Plan, restored runs, metrics history and configuration of a run directory."""
+def load_run(
+    out: str | Path, episodes: int | None = None, trust_code: bool = False
+) -> tuple[Plan, Any, list, dict]:
+    """Plan, restored runs, metrics history and configuration of a run directory. A run of a
+    user task is refused (:class:`~bicl.experiments.config.UntrustedCode`) unless
+    ``trust_code``: rebuilding it runs the task's code."""
     out = Path(out)
     if not out.is_dir():
         raise BiclError(f"run directory {out} does not exist")
     cfg = read_json(out / "config.json", "run configuration (is this a bicl run directory?)")
     check_format(cfg, out)
+    check_trusted(cfg, out / "config.json", trust_code)
     plan = plan_from_config(cfg, episodes)
     ckpts = Checkpoints(out / "checkpoints", plan.keep_checkpoints)
     if ckpts.latest() is None:
@@ -148,42 +159,59 @@ def load_run(out: str | Path, episodes: int | None = None) -> tuple[Plan, Any, l
 
 
 def resume(
-    out: str | Path, episodes: int | None = None, progress: bool = True, backend: Any = None
+    out: str | Path,
+    episodes: int | None = None,
+    progress: bool = True,
+    backend: Any = None,
+    trust_code: bool = False,
 ) -> Results:
     """Continue the run in ``out`` from its latest checkpoint up to ``episodes`` (default: the
     budget in its config.json). Ends bit-identical to an uninterrupted run of that length.
-    ``backend``: as for :func:`train`."""
+    ``backend``: as for :func:`train`; ``trust_code``: as for :func:`load_run`."""
     if backend is not None:
-        return resume_on(backend, out, episodes, progress)
+        return resume_on(backend, out, episodes, progress, trust_code)
     out = Path(out)
-    plan, runs, history, cfg = load_run(out, episodes)
+    if not (out / "config.json").is_file():
+        load_run(out)  # says why it is no run directory, before the lock writes anything
+    with writer_lock(out):
+        return _resume_here(out, episodes, progress, trust_code)
+
+
+def _resume_here(out: Path, episodes: int | None, progress: bool, trust_code: bool) -> Results:
+    """:func:`resume` in this process, the writer lock held."""
+    plan, runs, history, cfg = load_run(out, episodes, trust_code)
     done = history[-1]["episode"]
     if plan.train.episodes < done:
         raise BiclError(
             f"--episodes {plan.train.episodes} is below the {done} episodes this run has done"
         )
     cfg["train"] = plan_config(plan)["train"]
+    atomic_write_json(out / "config.json", cfg)  # the new budget, before training past the old
+    shutil.rmtree(out / "tb", ignore_errors=True)  # rebuilt from the history by run_loop
+    progs = programs(plan)
+    with on_sigterm():
+        runs, history = run_loop(plan, progs, out, runs, history, progress)
+    # recorded once it has happened (an interrupted resume is not one)
     cfg["resumed"] = cfg.get("resumed", []) + [
         {
             "from_episode": done,
-            "to_episode": plan.train.episodes,
+            "to_episode": history[-1]["episode"],
             "at": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         }
     ]
     atomic_write_json(out / "config.json", cfg)
-    shutil.rmtree(out / "tb", ignore_errors=True)  # rebuilt from the history by run_loop
-    progs = programs(plan)
-    runs, history = run_loop(plan, progs, out, runs, history, progress)
     return finish(plan, progs, out, runs, history, cfg)
 
 
-def evaluate_run_dir(out: str | Path, episodes: int = 30, seed: int = 0) -> dict:
+def evaluate_run_dir(
+    out: str | Path, episodes: int = 30, seed: int = 0, trust_code: bool = False
+) -> dict:
     """T-Reward of every run of ``out``'s latest checkpoint: ``episodes`` decentralised
     executions each (keys from ``PRNGKey(seed)``), with its mean and 95% CI over all runs and,
     for Bi-CL per c and for a group per member (``per_c``). Writes nothing."""
     episodes = check_int("episodes", episodes, 1)
     seed = check_int("seed", seed, 0, 2**31 - 1)
-    plan, runs, history, _ = load_run(out)
+    plan, runs, history, _ = load_run(out, trust_code=trust_code)
 
     def one(st, k):  # on the run's own environment (a group's member)
         algo = run_algorithm(plan.algo, st.env)
@@ -234,13 +262,13 @@ def _run(backend: Any, block: Block, label: str, total: int, progress: bool) -> 
     return result
 
 
-def _finish(out: Path, result: BlockResult):
+def _finish(out: Path, result: BlockResult, trust_code: bool):
     """Install the result and return what the in-process runner would (:class:`Results`,
     restored from the final checkpoint), or raise its divergence."""
     install_run_dir(out, result.files, result.dirs)
     if result.status == "diverged":
         raise TrainingDiverged(result.error)
-    plan, runs, history, config = load_run(out)
+    plan, runs, history, config = load_run(out, trust_code=trust_code)
     return Results(
         out=out,
         summary=read_json(out / "summary.json", "run summary"),
@@ -265,21 +293,32 @@ def train_on(
     same run directory, same :class:`~bicl.experiments.artifacts.Results`."""
     plan = resolve(env, algo, **settings)
     out = check_new_run_dir(out, force)
-    kwargs = {"env": env, "algo": algo, **settings}
-    block = Block(mode="train", shown_as=str(out), kwargs=kwargs)
-    result = _run(backend, block, algo, plan.train.episodes, progress)
-    return _finish(out, result)
+    with writer_lock(out):
+        kwargs = {"env": env, "algo": algo, **settings}
+        block = Block(mode="train", shown_as=str(out), kwargs=kwargs)
+        result = _run(backend, block, algo, plan.train.episodes, progress)
+        return _finish(out, result, trust_code=True)  # the caller named the task itself
 
 
-def resume_on(backend: Any, out: str | Path, episodes: int | None = None, progress: bool = True):
+def resume_on(
+    backend: Any,
+    out: str | Path,
+    episodes: int | None = None,
+    progress: bool = True,
+    trust_code: bool = False,
+):
     """:func:`resume` with the training on ``backend``."""
     out = Path(out)
-    plan, _, history, _ = load_run(out, episodes)  # every check of an in-process resume
-    done = history[-1]["episode"]
-    if plan.train.episodes < done:
-        raise BiclError(
-            f"--episodes {plan.train.episodes} is below the {done} episodes this run has done"
-        )
-    block = resume_block(out, episodes)
-    result = _run(backend, block, plan.algo_name, plan.train.episodes, progress)
-    return _finish(out, result)
+    if not (out / "config.json").is_file():
+        load_run(out)  # says why it is no run directory, before the lock writes anything
+    with writer_lock(out):
+        # every check of an in-process resume
+        plan, _, history, _ = load_run(out, episodes, trust_code)
+        done = history[-1]["episode"]
+        if plan.train.episodes < done:
+            raise BiclError(
+                f"--episodes {plan.train.episodes} is below the {done} episodes this run has done"
+            )
+        block = resume_block(out, episodes, trust_code)
+        result = _run(backend, block, plan.algo_name, plan.train.episodes, progress)
+        return _finish(out, result, trust_code)
