@@ -58,7 +58,7 @@ def test_cli_trains_a_user_task_and_reports_what_is_absent(cli_run):
 
 
 def test_eval_and_runner_train_on_the_same_task(cli_run, tmp_path, capsys):
-    assert main(["eval", str(cli_run), "--episodes", "2", "--json"]) == 0
+    assert main(["eval", str(cli_run), "--episodes", "2", "--json", "--trust-code"]) == 0
     assert json.loads(capsys.readouterr().out)["episode"] == 32
     res = runner.train(
         SPEC, out=tmp_path / "api", c=1.0, seeds=2, episodes=32, overrides={"n": 2},

@@ -135,6 +135,17 @@ def train(
         return finish(plan, progs, out, runs, history, config_json)
 
 
+def read_config(out: Path, trust_code: bool = False) -> dict:
+    """A run directory's ``config.json``, checked for its format and for code it would run
+    (:func:`~bicl.experiments.config.check_trusted`); reads nothing else."""
+    if not out.is_dir():
+        raise BiclError(f"run directory {out} does not exist")
+    cfg = read_json(out / "config.json", "run configuration (is this a bicl run directory?)")
+    check_format(cfg, out)
+    check_trusted(cfg, out / "config.json", trust_code)
+    return cfg
+
+
 def load_run(
     out: str | Path, episodes: int | None = None, trust_code: bool = False
 ) -> tuple[Plan, Any, list, dict]:
@@ -142,11 +153,7 @@ def load_run(
     user task is refused (:class:`~bicl.experiments.config.UntrustedCode`) unless
     ``trust_code``: rebuilding it runs the task's code."""
     out = Path(out)
-    if not out.is_dir():
-        raise BiclError(f"run directory {out} does not exist")
-    cfg = read_json(out / "config.json", "run configuration (is this a bicl run directory?)")
-    check_format(cfg, out)
-    check_trusted(cfg, out / "config.json", trust_code)
+    cfg = read_config(out, trust_code)
     plan = plan_from_config(cfg, episodes)
     ckpts = Checkpoints(out / "checkpoints", plan.keep_checkpoints)
     if ckpts.latest() is None:
@@ -171,8 +178,8 @@ def resume(
     if backend is not None:
         return resume_on(backend, out, episodes, progress, trust_code)
     out = Path(out)
-    if not (out / "config.json").is_file():
-        load_run(out)  # says why it is no run directory, before the lock writes anything
+    # every check of the configuration before the lock writes anything
+    plan_from_config(read_config(out, trust_code), episodes)
     with writer_lock(out):
         return _resume_here(out, episodes, progress, trust_code)
 
@@ -309,8 +316,7 @@ def resume_on(
 ):
     """:func:`resume` with the training on ``backend``."""
     out = Path(out)
-    if not (out / "config.json").is_file():
-        load_run(out)  # says why it is no run directory, before the lock writes anything
+    plan_from_config(read_config(out, trust_code), episodes)  # before the lock writes anything
     with writer_lock(out):
         # every check of an in-process resume
         plan, _, history, _ = load_run(out, episodes, trust_code)
