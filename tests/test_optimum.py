@@ -618,10 +618,11 @@ def test_task_without_exact_space_has_no_optimum():
 
     from bicl.analysis.optimum import optimum_return
     from bicl.errors import InvalidParamError
+    from bicl.tasks.protocol import exact_space
 
     example = Path(__file__).resolve().parents[1] / "examples" / "shield_corridor.py"
     env = bicl.make(f"{example}:make_corridor")
-    assert env.exact_space() is None
+    assert exact_space(env) is None  # the capability's default: no exact optimum
     with pytest.raises(InvalidParamError, match="defines no exact_space"):
         bicl.exact_optimum(env)
     assert optimum_return(env) is None

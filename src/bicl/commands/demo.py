@@ -16,7 +16,8 @@ from bicl.commands.common import console
 from bicl.errors import BiclError
 from bicl.files import atomic_write_json, check_out_dir
 from bicl.solvers.lower_level import MAX_EXACT_COMBOS, exact_combinations
-from bicl.tasks.registry import list_envs, make
+from bicl.tasks import registry
+from bicl.tasks.registry import make
 
 
 def add_parser(subparsers) -> None:
@@ -65,7 +66,7 @@ def run(args) -> int:
     con = console()
     out.mkdir(parents=True, exist_ok=True)
     img_dir = Path(args.img_dir) if args.img_dir else None
-    names = [n for n in list_envs() if n.startswith("route/")]
+    names = [n for n in registry.list_envs() if n.startswith("route/")]
     summary = {}
     for name in names:
         env = make(name)

@@ -133,7 +133,8 @@ def make_chunk(algo: Algorithm, iterations: int):
         out = fn(*args)
         if fn is one_device:
             return out
-        return jax.tree.map(lambda a: np.asarray(a)[:n_runs], out)
+        # gathered on the host, then handed back as arrays of the default device
+        return jax.tree.map(lambda a: jnp.asarray(np.asarray(a)[:n_runs]), out)
 
     chunk.lower = lambda runs, hps: (lambda fn, args, _: fn.lower(*args))(*program(runs, hps))
     return chunk
