@@ -14,6 +14,8 @@ import threading
 import jax
 import pytest
 
+from bicl.files import WRITER_LOCK
+
 ray = pytest.importorskip("ray")
 
 from bicl.bench.scale import bench_target, cell_fingerprint, kill_one_worker  # noqa: E402
@@ -109,8 +111,8 @@ def test_grid_on_ray_is_identical_and_survives_a_killed_worker(cluster, tmp_path
         assert a == b, cell.path
 
     # the driver wrote the same run directories, nothing half-done or hidden beside them
-    def names(folder):
-        return sorted(p.name for p in folder.iterdir())
+    def names(folder):  # the in-process writer's released lock file aside
+        return sorted(p.name for p in folder.iterdir() if p.name != WRITER_LOCK)
 
     for cell in cells:
         assert names(tmp_path / "ray" / cell.path) == names(tmp_path / "local" / cell.path)
