@@ -37,6 +37,7 @@ from bicl.tasks.protocol import (
     episode_over,
     step,
 )
+from bicl.tasks.registry import for_class
 from bicl.tasks.route.env import RouteEnv
 from bicl.tasks.route.reference import NumpyRouteEnv
 
@@ -51,11 +52,8 @@ def reference_env(env: Environment, seed: int = 0) -> Any | None:
     :class:`~bicl.tasks.protocol.NumpyReference` method, else a built-in task's), or None."""
     if isinstance(env, NumpyReference):
         return env.reference_env(seed=seed)
-    for cls in type(env).__mro__:
-        if cls in BUILTIN_REFERENCES:
-            ref = BUILTIN_REFERENCES[cls]
-            return None if ref is None else ref(env, seed=seed)
-    return None
+    _, ref = for_class(env, BUILTIN_REFERENCES)
+    return None if ref is None else ref(env, seed=seed)
 
 
 def make_reference(env: Environment, seed: int = 0) -> Any:

@@ -19,6 +19,7 @@ from bicl.tasks.draw import save_figure  # noqa: E402
 from bicl.tasks.graph import draw as graph_draw  # noqa: E402
 from bicl.tasks.graph.env import GraphEnv  # noqa: E402
 from bicl.tasks.protocol import Drawable, Environment  # noqa: E402
+from bicl.tasks.registry import for_class  # noqa: E402
 from bicl.tasks.route import draw as route_draw  # noqa: E402
 from bicl.tasks.route.env import RouteEnv  # noqa: E402
 
@@ -36,10 +37,8 @@ def plot_execution(env: Environment, rollout, path: str | Path, title: str) -> s
     the report's heading for it, or None when the task draws nothing."""
     if isinstance(env, Drawable):
         return env.plot_execution(rollout, path, title)
-    for cls in type(env).__mro__:
-        if cls in BUILTIN_DRAWINGS:
-            return BUILTIN_DRAWINGS[cls](env, rollout, path, title)
-    return None
+    found, draw = for_class(env, BUILTIN_DRAWINGS)
+    return draw(env, rollout, path, title) if found else None
 
 
 # --------------------------------------------------------------------------------------------

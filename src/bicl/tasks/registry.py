@@ -101,6 +101,15 @@ def _load_builtin() -> None:
         importlib.import_module(module)
 
 
+def for_class(env: Any, table: dict) -> tuple[bool, Any]:
+    """``(found, value)``: the entry of ``table`` (class -> value) for ``env``'s class or its
+    nearest base class in it, so a subclass of a built-in task gets its base's entry."""
+    for cls in type(env).__mro__:
+        if cls in table:
+            return True, table[cls]
+    return False, None
+
+
 # ---- user tasks: ``file.py:factory`` or ``module:factory`` ----------
 _USER_MODULES: dict[str, Any] = {}
 
